@@ -1,0 +1,1 @@
+//! Criterion benchmarks of tenext-core live in `benches/benches/`; this crate has no library code.

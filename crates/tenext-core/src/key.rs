@@ -1,0 +1,162 @@
+//! Biased 64-bit keys for batched voxel coordinates.
+//!
+//! A coordinate `[b, x, y, z]` packs into one `u64` as
+//! `b << 54 | (x + 2^17) << 36 | (y + 2^17) << 18 | (z + 2^17)`: 10 bits of batch and 18 bits per
+//! axis. Because every field is biased to be non-negative and the fields are laid out from the
+//! most to the least significant, **u64 order equals the signed lexicographic order of
+//! `(b, x, y, z)`**, which is the voxel order of the whole library.
+//!
+//! Bounds: batch in `[0, BATCH_MAX]`, each of x, y, z in `[COORD_MIN, COORD_MAX]`
+//! (`[-131072, 131071]`: ±6.5 km at 0.05 m voxels). A convolution additionally needs the kernel's
+//! reach to fit: [`check_coords`] reports the first coordinate that does not, naming the bound.
+
+use crate::error::{Error, Result};
+
+/// Bits of the x, y and z fields.
+pub const AXIS_BITS: u32 = 18;
+/// Bits of the batch field.
+pub const BATCH_BITS: u32 = 64 - 3 * AXIS_BITS;
+/// Smallest representable x, y or z.
+pub const COORD_MIN: i32 = -(1 << (AXIS_BITS - 1));
+/// Largest representable x, y or z.
+pub const COORD_MAX: i32 = (1 << (AXIS_BITS - 1)) - 1;
+/// Largest representable batch index (batch indices start at 0).
+pub const BATCH_MAX: i32 = (1 << BATCH_BITS) - 1;
+
+const BIAS: i64 = 1 << (AXIS_BITS - 1);
+const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
+
+/// Packs a coordinate that is already known to be inside the bounds.
+#[inline]
+pub(crate) fn pack_unchecked(c: [i32; 4]) -> u64 {
+    ((c[0] as u64) << (3 * AXIS_BITS))
+        | (((c[1] as i64 + BIAS) as u64) << (2 * AXIS_BITS))
+        | (((c[2] as i64 + BIAS) as u64) << AXIS_BITS)
+        | ((c[3] as i64 + BIAS) as u64)
+}
+
+/// Packs `[b, x, y, z]` into its key, or fails with [`Error::Overflow`] naming the bound.
+///
+/// ```
+/// use tenext_core::{pack_key, unpack_key};
+/// let k = pack_key([1, -5, 7, 0]).unwrap();
+/// assert_eq!(unpack_key(k), [1, -5, 7, 0]);
+/// assert!(pack_key([0, -1, 0, 0]).unwrap() < pack_key([0, 0, -9, -9]).unwrap());
+/// assert!(pack_key([0, 1 << 17, 0, 0]).is_err());
+/// ```
+pub fn pack_key(c: [i32; 4]) -> Result<u64> {
+    check_coord(c, 0)?;
+    Ok(pack_unchecked(c))
+}
+
+/// Inverse of [`pack_key`].
+///
+/// ```
+/// use tenext_core::{pack_key, unpack_key, COORD_MIN, COORD_MAX, BATCH_MAX};
+/// for c in [[0, COORD_MIN, COORD_MAX, 0], [BATCH_MAX, 3, -3, COORD_MIN]] {
+///     assert_eq!(unpack_key(pack_key(c).unwrap()), c);
+/// }
+/// ```
+#[inline]
+pub fn unpack_key(key: u64) -> [i32; 4] {
+    [
+        (key >> (3 * AXIS_BITS)) as i32,
+        (((key >> (2 * AXIS_BITS)) & AXIS_MASK) as i64 - BIAS) as i32,
+        (((key >> AXIS_BITS) & AXIS_MASK) as i64 - BIAS) as i32,
+        ((key & AXIS_MASK) as i64 - BIAS) as i32,
+    ]
+}
+
+#[inline]
+fn check_coord(c: [i32; 4], reach: i64) -> Result<()> {
+    if c[0] < 0 || c[0] > BATCH_MAX {
+        return Err(Error::Overflow {
+            what: "batch index".into(),
+            value: c[0] as i64,
+            min: 0,
+            max: BATCH_MAX as i64,
+        });
+    }
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    for (axis, &v) in AXES.iter().zip(&c[1..]) {
+        let v = v as i64;
+        let (lo, hi) = (v - reach, v + reach);
+        if lo < COORD_MIN as i64 || hi > COORD_MAX as i64 {
+            let (what, value) = if reach == 0 {
+                (format!("{axis} coordinate"), v)
+            } else if lo < COORD_MIN as i64 {
+                (format!("{axis} coordinate {v} minus the kernel reach {reach}"), lo)
+            } else {
+                (format!("{axis} coordinate {v} plus the kernel reach {reach}"), hi)
+            };
+            return Err(Error::Overflow { what, value, min: COORD_MIN as i64, max: COORD_MAX as i64 });
+        }
+    }
+    Ok(())
+}
+
+/// Checks that every coordinate, widened by `reach` voxels on each axis, fits the key range.
+///
+/// `reach` is how far a kernel looks from a site: `(k - 1) / 2 * stride * dilation` for odd `k`,
+/// `(k - 1) * stride * dilation` for even `k`.
+///
+/// ```
+/// use tenext_core::{check_coords, COORD_MAX};
+/// assert!(check_coords(&[[0, 0, 0, 0]], 3).is_ok());
+/// assert!(check_coords(&[[0, COORD_MAX - 2, 0, 0]], 3).is_err());
+/// ```
+pub fn check_coords(coords: &[[i32; 4]], reach: i64) -> Result<()> {
+    if reach < 0 || reach > (1 << AXIS_BITS) {
+        return Err(Error::invalid(format!("kernel reach {reach} is not in [0, {}]", 1 << AXIS_BITS)));
+    }
+    coords.iter().try_for_each(|&c| check_coord(c, reach))
+}
+
+/// Packs every coordinate (after [`check_coords`]), in parallel.
+pub(crate) fn pack_all(coords: &[[i32; 4]]) -> Vec<u64> {
+    crate::parallel::map_chunks(coords, |c| pack_unchecked(*c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lexicographic_brute(a: [i32; 4], b: [i32; 4]) -> std::cmp::Ordering {
+        a.cmp(&b)
+    }
+
+    #[test]
+    fn key_order_equals_signed_lexicographic_order() {
+        let vals = [COORD_MIN, COORD_MIN + 1, -2, -1, 0, 1, 2, COORD_MAX - 1, COORD_MAX];
+        let mut coords = Vec::new();
+        for &b in &[0, 1, BATCH_MAX] {
+            for &x in &vals {
+                for &y in &[-1, 0, 1] {
+                    for &z in &vals {
+                        coords.push([b, x, y, z]);
+                    }
+                }
+            }
+        }
+        for a in &coords {
+            for b in coords.iter().step_by(7) {
+                let ka = pack_key(*a).unwrap();
+                let kb = pack_key(*b).unwrap();
+                assert_eq!(ka.cmp(&kb), lexicographic_brute(*a, *b), "{a:?} vs {b:?}");
+                assert_eq!(unpack_key(ka), *a);
+            }
+        }
+    }
+
+    #[test]
+    fn out_of_range_is_an_overflow_naming_the_bound() {
+        for c in [[0, COORD_MAX + 1, 0, 0], [0, 0, COORD_MIN - 1, 0], [BATCH_MAX + 1, 0, 0, 0], [-1, 0, 0, 0]] {
+            let err = pack_key(c).unwrap_err();
+            assert!(matches!(err, Error::Overflow { .. }), "{err}");
+        }
+        let err = check_coords(&[[0, 0, 0, COORD_MAX - 1]], 2).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("131071") && msg.contains("z coordinate"), "{msg}");
+        assert!(check_coords(&[[0, 0, 0, COORD_MAX - 2]], 2).is_ok());
+    }
+}

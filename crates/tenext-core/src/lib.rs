@@ -1,0 +1,41 @@
+//! # tenext-core
+//!
+//! The pure-Rust engine under tenext: everything indexed per point or per voxel pair.
+//!
+//! - [`voxelize`]: points to unique voxel coordinates, the point-to-voxel map and counts;
+//! - [`pack_key`] / [`check_coords`]: the biased 64-bit keys and their documented bounds;
+//! - [`downsample`]: coordinates at a coarser tensor stride and the fine-to-coarse map;
+//! - [`kernel_map`]: (input, output) pairs per kernel offset for submanifold, strided and
+//!   transposed sparse convolutions;
+//! - [`set_num_threads`]: the size of the crate's own thread pool (fork-safe).
+//!
+//! Coordinates are `[b, x, y, z]` rows in voxel units of the finest grid (MinkowskiEngine's
+//! convention); outputs never depend on the thread count.
+//!
+//! ```
+//! use tenext_core::{voxelize, kernel_map};
+//! let v = voxelize(&[[0.05f32, 0.0, 0.0], [0.25, 0.0, 0.0], [0.3, 0.0, 0.0]], [0.2; 3]).unwrap();
+//! assert_eq!(v.coords, vec![[0, 0, 0, 0], [0, 1, 0, 0]]);
+//! let map = kernel_map(&v.coords, &v.coords, 3).unwrap();
+//! assert_eq!(map.len(), 4); // two centre pairs and one pair each way along x
+//! ```
+#![deny(missing_docs)]
+#![forbid(unsafe_code)]
+
+mod downsample;
+mod error;
+mod kernel_map;
+mod key;
+mod parallel;
+mod sort;
+mod voxelize;
+
+#[cfg(any(test, feature = "test-utils"))]
+pub mod test_utils;
+
+pub use downsample::{downsample, Downsampled};
+pub use error::{Error, Result};
+pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};
+pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
+pub use parallel::{num_threads, set_num_threads};
+pub use voxelize::{voxelize, voxelize_with_params, Scalar, VoxelizeParams, Voxels};

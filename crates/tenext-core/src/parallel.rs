@@ -1,0 +1,175 @@
+//! The one place that touches rayon: a thread pool of our own, with a settable size and an
+//! off switch, that survives `fork`.
+//!
+//! Every parallel loop of the core goes through the helpers here, which split work into tasks
+//! whose results are combined in task order, so that outputs never depend on the thread count.
+//! With one thread the same code runs sequentially on the caller's thread, without any pool.
+//!
+//! `fork()` copies only the calling thread, so a pool created in the parent has no workers in the
+//! child and would hang forever. The pool remembers the pid that built it; a call from another
+//! process (a forked DataLoader worker) leaks the stale pool and builds a fresh one.
+
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+
+struct PoolState {
+    pid: u32,
+    threads: usize,
+    pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+static STATE: Mutex<PoolState> = Mutex::new(PoolState { pid: 0, threads: 0, pool: None });
+
+fn default_threads() -> usize {
+    std::env::var("TENEXT_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+}
+
+fn lock() -> std::sync::MutexGuard<'static, PoolState> {
+    // A panic while holding the lock cannot leave the state inconsistent (plain fields), so a
+    // poisoned lock is still usable.
+    STATE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Sets how many threads core calls use (1 = run sequentially on the calling thread).
+///
+/// ```
+/// tenext_core::set_num_threads(2);
+/// assert_eq!(tenext_core::num_threads(), 2);
+/// ```
+pub fn set_num_threads(n: usize) {
+    let mut st = lock();
+    let n = n.max(1);
+    if st.threads != n {
+        st.threads = n;
+        if let Some(old) = st.pool.take() {
+            // Dropping a pool from another process could touch workers that do not exist there.
+            if st.pid != std::process::id() {
+                std::mem::forget(old);
+            }
+        }
+    }
+}
+
+/// The number of threads core calls use (`TENEXT_NUM_THREADS`, else the machine's cores, until
+/// [`set_num_threads`] is called).
+///
+/// ```
+/// assert!(tenext_core::num_threads() >= 1);
+/// ```
+pub fn num_threads() -> usize {
+    let mut st = lock();
+    if st.threads == 0 {
+        st.threads = default_threads();
+    }
+    st.threads
+}
+
+/// The pool to run on, or `None` for sequential execution.
+fn current_pool() -> Option<Arc<rayon::ThreadPool>> {
+    let threads = num_threads();
+    if threads <= 1 {
+        return None;
+    }
+    let mut st = lock();
+    let pid = std::process::id();
+    if st.pid != pid {
+        if let Some(stale) = st.pool.take() {
+            std::mem::forget(stale);
+        }
+        st.pid = pid;
+    }
+    if st.pool.is_none() {
+        match rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("tenext-{i}"))
+            .build()
+        {
+            Ok(p) => st.pool = Some(Arc::new(p)),
+            Err(_) => return None, // cannot spawn threads: run sequentially, never fail
+        }
+    }
+    st.pool.clone()
+}
+
+/// Runs `task(i)` for `i in 0..n_tasks` and returns the results in task order.
+pub(crate) fn map_tasks<U, F>(n_tasks: usize, task: F) -> Vec<U>
+where
+    U: Send,
+    F: Fn(usize) -> U + Sync + Send,
+{
+    match (n_tasks > 1).then(current_pool).flatten() {
+        Some(pool) => pool.install(|| (0..n_tasks).into_par_iter().map(&task).collect()),
+        None => (0..n_tasks).map(task).collect(),
+    }
+}
+
+/// Splits `out` into consecutive chunks of `chunk` items and runs `f(chunk_index, chunk)` on each.
+pub(crate) fn for_each_chunk_mut<T, F>(out: &mut [T], chunk: usize, f: F)
+where
+    T: Send,
+    F: Fn(usize, &mut [T]) + Sync + Send,
+{
+    let chunk = chunk.max(1);
+    match (out.len() > chunk).then(current_pool).flatten() {
+        Some(pool) => pool.install(|| out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c))),
+        None => out.chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)),
+    }
+}
+
+/// Runs `f(i, task)` for every owned task (e.g. disjoint `&mut` pieces of an output).
+pub(crate) fn for_each_owned<T, F>(tasks: Vec<T>, f: F)
+where
+    T: Send,
+    F: Fn(usize, T) + Sync + Send,
+{
+    match (tasks.len() > 1).then(current_pool).flatten() {
+        Some(pool) => pool.install(|| tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t))),
+        None => tasks.into_iter().enumerate().for_each(|(i, t)| f(i, t)),
+    }
+}
+
+/// A chunk size that gives every thread a few tasks (for load balance) but not tiny ones.
+pub(crate) fn chunk_len(n: usize, min_chunk: usize) -> usize {
+    let tasks = num_threads() * 4;
+    n.div_ceil(tasks.max(1)).max(min_chunk).max(1)
+}
+
+/// `items.iter().map(f).collect()`, in parallel for large inputs.
+pub(crate) fn map_chunks<T, U, F>(items: &[T], f: F) -> Vec<U>
+where
+    T: Sync,
+    U: Send + Default + Clone,
+    F: Fn(&T) -> U + Sync + Send,
+{
+    let mut out = vec![U::default(); items.len()];
+    let chunk = chunk_len(items.len(), 1 << 14);
+    for_each_chunk_mut(&mut out, chunk, |ci, dst| {
+        let src = &items[ci * chunk..ci * chunk + dst.len()];
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = f(s);
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_are_in_task_order_for_any_thread_count() {
+        let expect: Vec<usize> = (0..1000).map(|i| i * i).collect();
+        for t in [1, 2, 3] {
+            set_num_threads(t);
+            assert_eq!(map_tasks(1000, |i| i * i), expect);
+            let v: Vec<u64> = (0..100_000u64).collect();
+            let m = map_chunks(&v, |x| x + 1);
+            assert!(m.iter().enumerate().all(|(i, &x)| x == i as u64 + 1));
+        }
+        set_num_threads(2);
+    }
+}

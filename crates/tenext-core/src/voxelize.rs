@@ -1,0 +1,306 @@
+//! Points to unique voxels: the quantisation every sparse network starts with.
+//!
+//! Arithmetic follows DESIGN.md section 3 exactly: `c = floor(f64(p) / f64(v))` per axis. Never
+//! `p * (1 / v)` and never in f32, which would move a point or two of every real scan into a
+//! neighbouring voxel. Voxels come out in ascending signed lexicographic `(b, x, y, z)` order,
+//! whatever the thread count, and memory is proportional to the number of points (no dense grid).
+
+use crate::error::{Error, Result};
+use crate::key::{pack_unchecked, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
+use crate::parallel;
+use crate::sort::unique;
+
+/// A point coordinate type (`f32` or `f64`); both are widened to `f64` before dividing.
+pub trait Scalar: Copy + Send + Sync {
+    /// Exact widening to `f64`.
+    fn to_f64(self) -> f64;
+}
+impl Scalar for f32 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+impl Scalar for f64 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// Options of [`voxelize_with_params`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VoxelizeParams {
+    /// Drop points with NaN or Inf coordinates (their inverse is -1) instead of failing.
+    pub drop_non_finite: bool,
+}
+
+/// The result of voxelization.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Voxels {
+    /// Unique `[b, x, y, z]` voxel coordinates in ascending lexicographic order.
+    pub coords: Vec<[i32; 4]>,
+    /// For every input point, the row of its voxel in `coords` (-1 for a dropped point).
+    pub inverse: Vec<i64>,
+    /// Number of points in each voxel.
+    pub counts: Vec<u32>,
+    /// Number of points dropped for non-finite coordinates.
+    pub dropped: usize,
+}
+
+/// Voxelizes one scan (batch index 0) with the default options.
+///
+/// ```
+/// use tenext_core::voxelize;
+/// let v = voxelize(&[[0.1f32, 0.1, 0.1], [-0.1, 0.0, 0.0], [0.15, 0.0, 0.19]], [0.2; 3]).unwrap();
+/// assert_eq!(v.coords, vec![[0, -1, 0, 0], [0, 0, 0, 0]]);
+/// assert_eq!(v.inverse, vec![1, 0, 1]);
+/// assert_eq!(v.counts, vec![1, 2]);
+/// ```
+pub fn voxelize<T: Scalar>(points: &[[T; 3]], voxel_size: [f64; 3]) -> Result<Voxels> {
+    voxelize_with_params(points, voxel_size, None, VoxelizeParams::default())
+}
+
+/// Voxelizes points with optional per-point batch indices and options.
+///
+/// Errors: a voxel size that is not finite and positive, a batch array of the wrong length or
+/// with values outside `[0, BATCH_MAX]` ([`Error::InvalidArgument`] / [`Error::Overflow`]),
+/// non-finite points unless dropped ([`Error::NonFinite`]), and voxel coordinates outside the key
+/// range ([`Error::Overflow`]).
+///
+/// ```
+/// use tenext_core::{voxelize_with_params, VoxelizeParams};
+/// let pts = [[0.0f64, 0.0, 0.0], [f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0]];
+/// let p = VoxelizeParams { drop_non_finite: true };
+/// let v = voxelize_with_params(&pts, [1.0; 3], Some(&[1, 0, 0]), p).unwrap();
+/// assert_eq!(v.coords, vec![[0, 0, 0, 0], [1, 0, 0, 0]]);
+/// assert_eq!(v.inverse, vec![1, -1, 0]);
+/// assert_eq!(v.dropped, 1);
+/// ```
+pub fn voxelize_with_params<T: Scalar>(
+    points: &[[T; 3]],
+    voxel_size: [f64; 3],
+    batch: Option<&[i32]>,
+    params: VoxelizeParams,
+) -> Result<Voxels> {
+    for (axis, &v) in ["x", "y", "z"].iter().zip(&voxel_size) {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::invalid(format!("voxel size along {axis} must be finite and > 0, got {v}")));
+        }
+    }
+    let n = points.len();
+    if n > u32::MAX as usize - 1 {
+        return Err(Error::TooLarge(format!("{n} points exceed the limit of {} per call", u32::MAX - 1)));
+    }
+    if let Some(b) = batch {
+        if b.len() != n {
+            return Err(Error::invalid(format!("batch has {} entries but there are {n} points", b.len())));
+        }
+    }
+
+    let chunk = parallel::chunk_len(n, 1 << 14);
+    let n_chunks = n.div_ceil(chunk);
+    let per_chunk = parallel::map_tasks(n_chunks, |ci| {
+        let lo = ci * chunk;
+        let hi = (lo + chunk).min(n);
+        quantize_range(points, voxel_size, batch, lo, hi)
+    });
+
+    let mut non_finite = 0usize;
+    let mut first_non_finite = usize::MAX;
+    for c in &per_chunk {
+        let c = c.as_ref().map_err(Clone::clone)?;
+        non_finite += c.non_finite;
+        first_non_finite = first_non_finite.min(c.first_non_finite);
+    }
+    if non_finite > 0 && !params.drop_non_finite {
+        return Err(Error::NonFinite { count: non_finite, first: first_non_finite });
+    }
+
+    // Concatenate the keys of the kept points, remembering which point each came from.
+    let mut keys = Vec::with_capacity(n - non_finite);
+    let mut kept: Option<Vec<u32>> = (non_finite > 0).then(|| Vec::with_capacity(n - non_finite));
+    for c in per_chunk.into_iter().flatten() {
+        keys.extend_from_slice(&c.keys);
+        if let Some(k) = kept.as_mut() {
+            if c.non_finite == 0 {
+                k.extend(c.lo as u32..(c.lo + c.keys.len()) as u32);
+            } else {
+                k.extend(c.kept_idx);
+            }
+        }
+    }
+
+    let uniq = unique(&keys);
+    let coords = uniq.keys.iter().map(|&k| unpack_key(k)).collect();
+    let mut inverse = vec![-1i64; n];
+    match &kept {
+        Some(k) => k.iter().zip(&uniq.inverse).for_each(|(&p, &v)| inverse[p as usize] = v as i64),
+        None => inverse.iter_mut().zip(&uniq.inverse).for_each(|(d, &v)| *d = v as i64),
+    }
+    let counts = uniq.counts;
+    Ok(Voxels { coords, inverse, counts, dropped: non_finite })
+}
+
+struct ChunkKeys {
+    lo: usize,
+    keys: Vec<u64>,
+    kept_idx: Vec<u32>,
+    non_finite: usize,
+    first_non_finite: usize,
+}
+
+fn quantize_range<T: Scalar>(
+    points: &[[T; 3]],
+    voxel_size: [f64; 3],
+    batch: Option<&[i32]>,
+    lo: usize,
+    hi: usize,
+) -> Result<ChunkKeys> {
+    let mut out = ChunkKeys { lo, keys: Vec::with_capacity(hi - lo), kept_idx: Vec::new(), non_finite: 0, first_non_finite: usize::MAX };
+    for i in lo..hi {
+        let p = points[i];
+        let q = [p[0].to_f64() / voxel_size[0], p[1].to_f64() / voxel_size[1], p[2].to_f64() / voxel_size[2]];
+        // In range iff COORD_MIN <= floor(q) <= COORD_MAX, i.e. COORD_MIN <= q < COORD_MAX + 1;
+        // NaN fails every comparison and lands here too.
+        if !q.iter().all(|&v| v >= COORD_MIN as f64 && v < COORD_MAX as f64 + 1.0) {
+            if q.iter().all(|v| v.is_finite()) || p.iter().all(|v| v.to_f64().is_finite()) {
+                // A finite point divided by a tiny voxel size can overflow to Inf: that is a
+                // range problem, not a bad point.
+                return Err(overflow(i, q.map(f64::floor)));
+            }
+            if out.non_finite == 0 {
+                // First bad point: from now on remember which points are kept.
+                out.kept_idx.extend(lo as u32..i as u32);
+                out.first_non_finite = i;
+            }
+            out.non_finite += 1;
+            continue;
+        }
+        let q = [floor_in_range(q[0]), floor_in_range(q[1]), floor_in_range(q[2])];
+        let b = match batch {
+            Some(b) => {
+                let b = b[i];
+                if !(0..=BATCH_MAX).contains(&b) {
+                    return Err(Error::Overflow { what: format!("batch index of point {i}"), value: b as i64, min: 0, max: BATCH_MAX as i64 });
+                }
+                b
+            }
+            None => 0,
+        };
+        out.keys.push(pack_unchecked([b, q[0], q[1], q[2]]));
+        if out.non_finite > 0 {
+            out.kept_idx.push(i as u32);
+        }
+    }
+    if out.non_finite == 0 {
+        out.kept_idx.clear();
+    }
+    Ok(out)
+}
+
+/// `floor(v)` for `v` already known to lie in `[COORD_MIN, COORD_MAX + 1)`: truncation plus a
+/// correction, exact there, and without the libm call `f64::floor` compiles to on baseline x86-64.
+#[inline]
+fn floor_in_range(v: f64) -> i32 {
+    let t = v as i32;
+    t - ((t as f64) > v) as i32
+}
+
+fn overflow(i: usize, q: [f64; 3]) -> Error {
+    let (axis, v) = ["x", "y", "z"]
+        .into_iter()
+        .zip(q)
+        .find(|&(_, v)| !(v >= COORD_MIN as f64 && v <= COORD_MAX as f64))
+        .unwrap_or(("x", q[0]));
+    let value = if v.is_finite() { v as i64 } else if v > 0.0 { i64::MAX } else { i64::MIN };
+    Error::Overflow { what: format!("voxel {axis} coordinate of point {i}"), value, min: COORD_MIN as i64, max: COORD_MAX as i64 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_utils::{lcg_points, Lcg};
+    use std::collections::BTreeMap;
+
+    /// Brute force: a BTreeMap over coordinate tuples, independent of the key packing and sort.
+    fn brute(points: &[[f32; 3]], v: [f64; 3], batch: Option<&[i32]>) -> Voxels {
+        let mut map: BTreeMap<[i32; 4], Vec<usize>> = BTreeMap::new();
+        for (i, p) in points.iter().enumerate() {
+            let c = [
+                batch.map_or(0, |b| b[i]),
+                (p[0] as f64 / v[0]).floor() as i32,
+                (p[1] as f64 / v[1]).floor() as i32,
+                (p[2] as f64 / v[2]).floor() as i32,
+            ];
+            map.entry(c).or_default().push(i);
+        }
+        let mut inverse = vec![0i64; points.len()];
+        let mut coords = Vec::new();
+        let mut counts = Vec::new();
+        for (j, (c, pts)) in map.iter().enumerate() {
+            coords.push(*c);
+            counts.push(pts.len() as u32);
+            for &p in pts {
+                inverse[p] = j as i64;
+            }
+        }
+        Voxels { coords, inverse, counts, dropped: 0 }
+    }
+
+    #[test]
+    fn matches_brute_force_with_and_without_batches() {
+        let mut rng = Lcg::new(7);
+        for &(n, scale) in &[(0usize, 1.0f32), (1, 1.0), (500, 0.5), (20_000, 30.0), (150_000, 60.0)] {
+            let pts = lcg_points(&mut rng, n, scale);
+            let batch: Vec<i32> = (0..n).map(|_| (rng.next() % 3) as i32).collect();
+            for v in [[0.2; 3], [0.05, 0.1, 0.3]] {
+                assert_eq!(voxelize(&pts, v).unwrap(), brute(&pts, v, None));
+                let got = voxelize_with_params(&pts, v, Some(&batch), VoxelizeParams::default()).unwrap();
+                assert_eq!(got, brute(&pts, v, Some(&batch)));
+            }
+        }
+    }
+
+    #[test]
+    fn identical_at_any_thread_count() {
+        let mut rng = Lcg::new(11);
+        let pts = lcg_points(&mut rng, 200_000, 40.0);
+        crate::set_num_threads(1);
+        let one = voxelize(&pts, [0.05; 3]).unwrap();
+        crate::set_num_threads(2);
+        let two = voxelize(&pts, [0.05; 3]).unwrap();
+        crate::set_num_threads(3);
+        let three = voxelize(&pts, [0.05; 3]).unwrap();
+        assert!(one.coords.len() > 100_000);
+        assert_eq!(one, two);
+        assert_eq!(one, three);
+    }
+
+    #[test]
+    fn division_is_f64_not_reciprocal_multiplication() {
+        // 0.6 / 0.2 == 2.9999999999999996 in f64, so floor gives 2, while 0.6 * (1 / 0.2) == 3.
+        let v = voxelize(&[[0.6f64, 0.0, 0.0]], [0.2; 3]).unwrap();
+        assert_eq!(v.coords[0][1], (0.6f64 / 0.2).floor() as i32);
+        assert_eq!(v.coords[0][1], 2);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let p = [[0.0f32, 0.0, 0.0], [f32::INFINITY, 0.0, 0.0], [f32::NAN, 1.0, 0.0]];
+        assert_eq!(voxelize(&p, [0.2; 3]).unwrap_err(), Error::NonFinite { count: 2, first: 1 });
+        let dropped = voxelize_with_params(&p, [0.2; 3], None, VoxelizeParams { drop_non_finite: true }).unwrap();
+        assert_eq!((dropped.dropped, dropped.inverse.clone()), (2, vec![0, -1, -1]));
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(matches!(voxelize(&p[..1], [bad, 1.0, 1.0]), Err(Error::InvalidArgument(_))));
+        }
+        let far = [[1.0e5f32, 0.0, 0.0]];
+        assert!(matches!(voxelize(&far, [0.2; 3]), Err(Error::Overflow { .. })));
+        assert!(matches!(voxelize(&[[1.0f64, 0.0, 0.0]], [1e-320; 3]), Err(Error::Overflow { .. })));
+        let e = voxelize_with_params(&p[..1], [1.0; 3], Some(&[BATCH_MAX + 1]), VoxelizeParams::default());
+        assert!(matches!(e, Err(Error::Overflow { .. })));
+        assert!(matches!(voxelize_with_params(&p[..1], [1.0; 3], Some(&[]), VoxelizeParams::default()), Err(Error::InvalidArgument(_))));
+        let empty: [[f32; 3]; 0] = [];
+        assert_eq!(voxelize(&empty, [0.2; 3]).unwrap().coords.len(), 0);
+    }
+}

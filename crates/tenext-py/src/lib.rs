@@ -1,0 +1,28 @@
+//! `tenext._core`: the private compiled module. Registration only; see the sibling modules.
+
+mod convert;
+mod error;
+mod ops;
+mod runtime;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+mod _core {
+    #[pymodule_export]
+    use crate::ops::{downsample, kernel_map, kernel_offsets, voxelize};
+    #[pymodule_export]
+    use crate::runtime::{build_info, get_num_threads, set_num_threads};
+    #[pymodule_export]
+    use crate::error::TenextError;
+
+    use pyo3::prelude::*;
+
+    #[pymodule_init]
+    fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
+        m.add("COORD_MIN", tenext_core::COORD_MIN)?;
+        m.add("COORD_MAX", tenext_core::COORD_MAX)?;
+        m.add("BATCH_MAX", tenext_core::BATCH_MAX)?;
+        Ok(())
+    }
+}

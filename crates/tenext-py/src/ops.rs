@@ -1,0 +1,86 @@
+//! Bindings of the voxel and kernel-map operations: convert, release the GIL, call core, convert.
+
+use numpy::{PyArray1, PyArray2};
+use pyo3::prelude::*;
+
+use crate::convert::{extract_1d, extract_2d, rows, rows_to_numpy, slice, vec_to_numpy};
+use crate::error::{core, PyResult};
+use tenext_core::{KernelMapParams, VoxelizeParams};
+
+type VoxelizeOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<u32>>, usize);
+
+#[pyfunction]
+#[pyo3(signature = (points, voxel_size, *, batch = None, drop_non_finite = false))]
+pub fn voxelize<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    voxel_size: [f64; 3],
+    batch: Option<&Bound<'py, PyAny>>,
+    drop_non_finite: bool,
+) -> PyResult<VoxelizeOut<'py>> {
+    let params = VoxelizeParams { drop_non_finite };
+    let batch_arr = batch.map(|b| extract_1d::<i32>(b, "batch", "int32 (N,)")).transpose()?;
+    let batch_slice = batch_arr.as_ref().map(|b| slice(b, "batch")).transpose()?;
+    let out = if let Ok(p32) = points.extract::<numpy::PyReadonlyArray2<'py, f32>>() {
+        let pts = rows::<f32, 3>(&p32, "points", "float32")?;
+        py.detach(|| tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params))
+    } else {
+        let p64 = extract_2d::<f64>(points, "points", "float32 or float64 (N, 3)")?;
+        let pts = rows::<f64, 3>(&p64, "points", "float64")?;
+        py.detach(|| tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params))
+    };
+    let v = core(out)?;
+    Ok((rows_to_numpy(py, v.coords)?, vec_to_numpy(py, v.inverse), vec_to_numpy(py, v.counts), v.dropped))
+}
+
+type MapOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i64>>);
+
+#[pyfunction]
+#[pyo3(signature = (in_coords, out_coords, kernel_size, *, tensor_stride = 1, dilation = 1, transposed = false))]
+pub fn kernel_map<'py>(
+    py: Python<'py>,
+    in_coords: &Bound<'py, PyAny>,
+    out_coords: &Bound<'py, PyAny>,
+    kernel_size: u32,
+    tensor_stride: i32,
+    dilation: i32,
+    transposed: bool,
+) -> PyResult<MapOut<'py>> {
+    let same = in_coords.is(out_coords);
+    let a = extract_2d::<i32>(in_coords, "in_coords", "int32 (N, 4)")?;
+    let ia = rows::<i32, 4>(&a, "in_coords", "int32")?;
+    let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
+    let m = if same {
+        core(py.detach(|| tenext_core::kernel_map_with_params(ia, ia, params)))?
+    } else {
+        let b = extract_2d::<i32>(out_coords, "out_coords", "int32 (N, 4)")?;
+        let ob = rows::<i32, 4>(&b, "out_coords", "int32")?;
+        core(py.detach(|| tenext_core::kernel_map_with_params(ia, ob, params)))?
+    };
+    Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
+}
+
+#[pyfunction]
+#[pyo3(signature = (coords, stride, *, tensor_stride = 1))]
+pub fn downsample<'py>(
+    py: Python<'py>,
+    coords: &Bound<'py, PyAny>,
+    stride: i32,
+    tensor_stride: i32,
+) -> PyResult<(Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>)> {
+    let a = extract_2d::<i32>(coords, "coords", "int32 (N, 4)")?;
+    let c = rows::<i32, 4>(&a, "coords", "int32")?;
+    let d = core(py.detach(|| tenext_core::downsample(c, stride, tensor_stride)))?;
+    Ok((rows_to_numpy(py, d.coords)?, vec_to_numpy(py, d.inverse)))
+}
+
+#[pyfunction]
+pub fn kernel_offsets<'py>(py: Python<'py>, kernel_size: u32) -> PyResult<Bound<'py, PyArray2<i32>>> {
+    if kernel_size == 0 || kernel_size > tenext_core::MAX_KERNEL_SIZE {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "kernel_size must be in 1..={}, got {kernel_size}",
+            tenext_core::MAX_KERNEL_SIZE
+        )));
+    }
+    rows_to_numpy(py, tenext_core::kernel_offsets(kernel_size))
+}
