@@ -1,0 +1,22 @@
+//! Repeats one kernel map for profiling. Usage: km threads voxel k stride(1|2) shuffled(0|1) reps
+use tenext_core::*;
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    let arg = |i: usize, d: &str| a.get(i).cloned().unwrap_or(d.into());
+    let (threads, voxel, k, stride, shuf, reps): (usize, f64, u32, i32, u32, usize) = (arg(1, "2").parse().unwrap(), arg(2, "0.05").parse().unwrap(),
+        arg(3, "3").parse().unwrap(), arg(4, "1").parse().unwrap(), arg(5, "1").parse().unwrap(), arg(6, "50").parse().unwrap());
+    let b = std::fs::read("/work/shared/data/real/semantickitti/seq00_000000_mini-kitti/000000.bin").unwrap();
+    let pts: Vec<[f32; 3]> = b.chunks_exact(16).map(|r| { let f = |i: usize| f32::from_le_bytes(r[i..i + 4].try_into().unwrap()); [f(0), f(4), f(8)] }).collect();
+    set_num_threads(threads);
+    let mut c = voxelize(&pts, [voxel; 3]).unwrap().coords;
+    if shuf == 1 {
+        let mut rng = tenext_core::test_utils::Lcg::new(3);
+        for i in (1..c.len()).rev() { c.swap(i, rng.next() as usize % (i + 1)); }
+    }
+    let out = if stride == 1 { c.clone() } else { downsample(&c, stride, 1).unwrap().coords };
+    let mut t: Vec<f64> = (0..reps).map(|_| { let s = std::time::Instant::now();
+        let m = if stride == 1 { kernel_map(&c, &c, k) } else { kernel_map(&c, &out, k) }.unwrap();
+        std::hint::black_box(m); s.elapsed().as_secs_f64() * 1e3 }).collect();
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    println!("median {:.2} ms", t[reps / 2]);
+}

@@ -1,0 +1,72 @@
+"""Coordinate manager: every coordinate set and kernel map of one forward pass, built once.
+
+Tensors derived from the same input share one manager. Coordinate sets are keyed by tensor stride
+(the encoder creates them; the decoder's transposed convolutions reuse them), kernel maps by
+``(in stride, out stride, kernel size, dilation, transposed)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from tenext.sparse import ops
+from tenext.sparse.conv import MapTensors
+
+__all__ = ["CoordinateManager"]
+
+MapKey = tuple[int, int, int, int, bool]
+
+
+class CoordinateManager:
+    """Caches coordinate sets per stride and kernel maps per (strides, kernel, dilation, transposed)."""
+
+    def __init__(self, coords: np.ndarray, stride: int = 1) -> None:
+        self._coords: dict[int, np.ndarray] = {stride: ops.coords_to_numpy(coords)}
+        self._coords_torch: dict[int, torch.Tensor] = {}
+        self._maps: dict[MapKey, MapTensors] = {}
+
+    @property
+    def strides(self) -> list[int]:
+        """Tensor strides with a known coordinate set, ascending."""
+        return sorted(self._coords)
+
+    def has(self, stride: int) -> bool:
+        """Whether a coordinate set at ``stride`` exists."""
+        return stride in self._coords
+
+    def coords(self, stride: int) -> np.ndarray:
+        """int32 ``(M, 4)`` coordinates at ``stride``; ``KeyError`` if none was created."""
+        return self._coords[stride]
+
+    def coords_torch(self, stride: int) -> torch.Tensor:
+        """The coordinates at ``stride`` as an int32 torch tensor (shares memory with numpy)."""
+        t = self._coords_torch.get(stride)
+        if t is None:
+            t = self._coords_torch[stride] = torch.from_numpy(self._coords[stride])
+        return t
+
+    def downsampled(self, stride: int, factor: int) -> int:
+        """Create (once) the coordinates at ``stride * factor`` from those at ``stride``; return the new stride."""
+        target = stride * factor
+        if target not in self._coords:
+            coarse, _ = ops.downsample(self._coords[stride], factor, tensor_stride=stride)
+            self._coords[target] = coarse
+        return target
+
+    def kernel_map(self, in_stride: int, out_stride: int, kernel_size: int, dilation: int, transposed: bool) -> MapTensors:
+        """The cached map from the set at ``in_stride`` to the set at ``out_stride``."""
+        key: MapKey = (in_stride, out_stride, kernel_size, dilation, transposed)
+        m = self._maps.get(key)
+        if m is None:
+            a, b = self._coords[in_stride], self._coords[out_stride]
+            unit = out_stride if transposed else in_stride
+            km = ops.kernel_map(
+                a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation, transposed=transposed
+            )
+            m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0])
+        return m
+
+    def clear_maps(self) -> None:
+        """Drop cached kernel maps (coordinates stay)."""
+        self._maps.clear()

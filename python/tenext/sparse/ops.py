@@ -1,0 +1,275 @@
+"""Typed, documented wrappers of the Rust core's voxel and kernel-map operations.
+
+Arrays cross into Rust as numpy (zero-copy when they are C-contiguous with the right dtype) and come
+back as new numpy arrays. This module is also the one place where torch tensors meet numpy:
+`coords_to_numpy` and `indices_to_torch` are the only conversions the sparse layers use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from tenext import _core
+
+__all__ = [
+    "COORD_MAX",
+    "COORD_MIN",
+    "KernelMap",
+    "downsample",
+    "kernel_map",
+    "kernel_offsets",
+    "voxelize",
+    "voxelize_with_counts",
+]
+
+COORD_MIN: int = _core.COORD_MIN
+"""Smallest voxel coordinate the 64-bit keys can hold (-131072)."""
+COORD_MAX: int = _core.COORD_MAX
+"""Largest voxel coordinate the 64-bit keys can hold (131071)."""
+
+
+def _voxel_size3(voxel_size: float | Sequence[float]) -> tuple[float, float, float]:
+    if np.ndim(voxel_size) == 0:
+        v = float(voxel_size)  # type: ignore[arg-type]
+        return (v, v, v)
+    vs = [float(v) for v in voxel_size]  # type: ignore[union-attr]
+    if len(vs) != 3:
+        raise ValueError(f"voxel_size must be a scalar or 3 values, got {len(vs)}")
+    return (vs[0], vs[1], vs[2])
+
+
+def _points_array(points: npt.ArrayLike) -> np.ndarray:
+    if isinstance(points, torch.Tensor):
+        points = points.detach().cpu().numpy()
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {arr.shape}")
+    if arr.dtype not in (np.float32, np.float64):
+        raise ValueError(f"points must be float32 or float64, got {arr.dtype}")
+    return arr
+
+
+def voxelize_with_counts(
+    points: npt.ArrayLike,
+    voxel_size: float | Sequence[float],
+    *,
+    batch: npt.ArrayLike | None = None,
+    drop_non_finite: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Voxelize and also return per-voxel point counts and the number of dropped points.
+
+    Parameters
+    ----------
+    points, voxel_size, batch
+        As in `voxelize`.
+    drop_non_finite
+        Drop NaN / Inf points (their inverse is -1) instead of raising ``ValueError``.
+
+    Returns
+    -------
+    coords, inverse, counts, dropped
+        ``counts`` is uint32 (M,), ``dropped`` the number of non-finite points removed.
+    """
+    arr = _points_array(points)
+    b = None
+    if batch is not None:
+        b = np.asarray(batch)
+        if b.ndim != 1 or not np.issubdtype(b.dtype, np.integer):
+            raise ValueError(f"batch must be a 1-D integer array, got shape {b.shape} dtype {b.dtype}")
+        if b.size and (b.min() < 0 or b.max() > _core.BATCH_MAX):
+            raise OverflowError(f"batch ids must be in [0, {_core.BATCH_MAX}]")
+        b = np.ascontiguousarray(b, dtype=np.int32)
+    coords, inverse, counts, dropped = _core.voxelize(
+        arr, _voxel_size3(voxel_size), batch=b, drop_non_finite=drop_non_finite
+    )
+    if b is None:
+        coords = np.ascontiguousarray(coords[:, 1:])
+    return coords, inverse, counts, dropped
+
+
+def voxelize(
+    points: npt.ArrayLike, voxel_size: float | Sequence[float], *, batch: npt.ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Quantize points to unique voxels: ``c = floor(float64(p) / float64(voxel_size))``.
+
+    Voxels come out in ascending lexicographic order of the signed ``(b, x, y, z)``, independent of
+    the thread count; memory is proportional to the number of points.
+
+    Parameters
+    ----------
+    points
+        ``(N, 3)`` float32 or float64 array (C-contiguous arrays are read without copying).
+    voxel_size
+        Edge length in metres, a scalar or one value per axis; each must be finite and > 0.
+    batch
+        Optional ``(N,)`` integer batch id per point, in ``[0, 1023]``.
+
+    Returns
+    -------
+    coords
+        int32 ``(M, 3)``, or ``(M, 4)`` rows ``[b, x, y, z]`` when ``batch`` is given.
+    inverse
+        int64 ``(N,)``: the row of each point's voxel.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape or dtype, a voxel size <= 0, NaN or Inf points.
+    OverflowError
+        A voxel coordinate outside ``[COORD_MIN, COORD_MAX]``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> coords, inverse = voxelize(np.array([[0.1, 0.1, 0.1], [0.15, 0.0, 0.0]]), 0.2)
+    >>> coords.tolist(), inverse.tolist()
+    ([[0, 0, 0]], [0, 0])
+    """
+    coords, inverse, _, _ = voxelize_with_counts(points, voxel_size, batch=batch)
+    return coords, inverse
+
+
+@dataclass(frozen=True)
+class KernelMap:
+    """(input row, output row) pairs of a sparse convolution, grouped by kernel offset.
+
+    Pairs of offset ``k`` (weight row ``k``, unit offset ``offsets[k]``) are
+    ``in_idx[offset_ptr[k]:offset_ptr[k+1]]`` / ``out_idx[...]``, sorted by output row.
+    """
+
+    offsets: np.ndarray
+    """int32 (K, 3) unit kernel offsets in weight-row order (z fastest)."""
+    in_idx: np.ndarray
+    """int32 (P,) input rows."""
+    out_idx: np.ndarray
+    """int32 (P,) output rows."""
+    offset_ptr: np.ndarray
+    """int64 (K + 1,) start of each offset's pairs."""
+
+    def __len__(self) -> int:
+        return int(self.in_idx.shape[0])
+
+    def pairs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Return the (in_idx, out_idx) pairs of kernel offset ``k``."""
+        lo, hi = int(self.offset_ptr[k]), int(self.offset_ptr[k + 1])
+        return self.in_idx[lo:hi], self.out_idx[lo:hi]
+
+
+def coords_to_numpy(coords: torch.Tensor | np.ndarray, name: str = "coords") -> np.ndarray:
+    """Return ``coords`` as a C-contiguous int32 ``(N, 4)`` numpy array (no copy when possible)."""
+    if isinstance(coords, torch.Tensor):
+        if coords.dtype != torch.int32:
+            raise ValueError(f"{name} must be an int32 tensor, got {coords.dtype}")
+        coords = coords.detach().cpu().contiguous().numpy()
+    arr = np.asarray(coords)
+    if arr.ndim != 2 or arr.shape[1] != 4 or arr.dtype != np.int32:
+        raise ValueError(f"{name} must be an int32 (N, 4) array [batch, x, y, z], got shape {arr.shape} dtype {arr.dtype}")
+    if not arr.flags.c_contiguous:
+        raise ValueError(f"{name} must be C-contiguous (use numpy.ascontiguousarray)")
+    return arr
+
+
+def indices_to_torch(idx: np.ndarray) -> torch.Tensor:
+    """Convert an index array from the core to the int64 tensor torch's index ops take."""
+    return torch.from_numpy(np.ascontiguousarray(idx, dtype=np.int64))
+
+
+def kernel_map(
+    in_coords: np.ndarray | torch.Tensor,
+    out_coords: np.ndarray | torch.Tensor,
+    kernel_size: int,
+    *,
+    tensor_stride: int = 1,
+    dilation: int = 1,
+    transposed: bool = False,
+) -> KernelMap:
+    """Build the kernel map of a sparse convolution.
+
+    Output ``o`` takes input ``i`` at offset ``k`` iff ``c_in(i) = c_out(o) + tensor_stride *
+    dilation * d_k`` (convolution; ``tensor_stride`` is the input's), or iff ``c_out(o) = c_in(i) +
+    tensor_stride * dilation * d_k`` when ``transposed`` (``tensor_stride`` is then the output's).
+    Odd kernels are centred (``d`` in ``-(k-1)/2 .. (k-1)/2``), even ones run ``0 .. k-1``.
+
+    Parameters
+    ----------
+    in_coords, out_coords
+        int32 ``(N, 4)`` rows ``[batch, x, y, z]``; the input rows must be unique.
+    kernel_size
+        Cubic kernel size, 1 to 31.
+    tensor_stride, dilation
+        Offset unit and dilation (>= 1).
+    transposed
+        Build a transposed convolution's map (the down map with in and out swapped).
+
+    Returns
+    -------
+    KernelMap
+
+    Raises
+    ------
+    ValueError
+        Bad dtype, shape or parameters, or duplicate input rows.
+    OverflowError
+        Coordinates whose kernel reach leaves the key range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> c = np.array([[0, 0, 0, 0], [0, 0, 0, 1]], dtype=np.int32)
+    >>> m = kernel_map(c, c, 3)
+    >>> len(m), m.pairs(13)[0].tolist()
+    (4, [0, 1])
+    """
+    a = coords_to_numpy(in_coords, "in_coords")
+    b = a if out_coords is in_coords else coords_to_numpy(out_coords, "out_coords")
+    offsets, in_idx, out_idx, ptr = _core.kernel_map(
+        a, b, int(kernel_size), tensor_stride=int(tensor_stride), dilation=int(dilation), transposed=bool(transposed)
+    )
+    return KernelMap(offsets=offsets, in_idx=in_idx, out_idx=out_idx, offset_ptr=ptr)
+
+
+def downsample(
+    coords: np.ndarray | torch.Tensor, stride: int, *, tensor_stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates at ``stride * tensor_stride``: ``unique(floor(c / s) * s)`` and the fine-to-coarse map.
+
+    Parameters
+    ----------
+    coords
+        int32 ``(N, 4)`` rows ``[batch, x, y, z]`` at ``tensor_stride``.
+    stride
+        Downsampling factor (>= 1).
+    tensor_stride
+        Stride of ``coords``.
+
+    Returns
+    -------
+    coarse
+        int32 ``(M, 4)``, ascending.
+    inverse
+        int64 ``(N,)``: the coarse row of every input row.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> c, inv = downsample(np.array([[0, -1, 0, 3], [0, 1, 1, 2]], dtype=np.int32), 2)
+    >>> c.tolist(), inv.tolist()
+    ([[0, -2, 0, 2], [0, 0, 0, 2]], [0, 1])
+    """
+    return _core.downsample(coords_to_numpy(coords), int(stride), tensor_stride=int(tensor_stride))
+
+
+def kernel_offsets(kernel_size: int) -> np.ndarray:
+    """Unit offsets ``(K, 3)`` of a cubic kernel in weight-row order (``k = (ix*K + iy)*K + iz``).
+
+    Examples
+    --------
+    >>> kernel_offsets(3)[:2].tolist()
+    [[-1, -1, -1], [-1, -1, 0]]
+    """
+    return _core.kernel_offsets(int(kernel_size))
