@@ -25,6 +25,10 @@ class CoordinateManager:
         self._coords: dict[int, np.ndarray] = {stride: ops.coords_to_numpy(coords)}
         self._coords_torch: dict[int, torch.Tensor] = {}
         self._maps: dict[MapKey, MapTensors] = {}
+        self.point_inverse: np.ndarray | None = None
+        """int64 (N,): the stride-1 voxel row of every input point, when made from points."""
+        self.scan_sizes: list[int] | None = None
+        """Points per scan, in batch order, when made from points."""
 
     @property
     def strides(self) -> list[int]:

@@ -67,8 +67,6 @@ class SparseTensor:
         self.feats = feats
         self.stride = stride
         self.manager = manager
-        self._inverse: np.ndarray | None = None
-        self._scan_sizes: list[int] | None = None
 
     @property
     def coords(self) -> torch.Tensor:
@@ -93,9 +91,7 @@ class SparseTensor:
 
     def replace(self, feats: torch.Tensor) -> SparseTensor:
         """A tensor with new features on the same coordinates (and the same point maps)."""
-        out = SparseTensor(feats, self.coords, self.stride, manager=self.manager)
-        out._inverse, out._scan_sizes = self._inverse, self._scan_sizes
-        return out
+        return SparseTensor(feats, self.coords, self.stride, manager=self.manager)
 
     @classmethod
     def from_points(
@@ -136,15 +132,16 @@ class SparseTensor:
         batch = np.repeat(np.arange(len(arrays), dtype=np.int32), sizes)
         coords, inverse = ops.voxelize(xyz, voxel_size, batch=batch)
         x = cls(torch.ones((coords.shape[0], 1), dtype=dtype), coords, 1)
-        x._inverse, x._scan_sizes = inverse, sizes
+        x.manager.point_inverse, x.manager.scan_sizes = inverse, sizes
         return x
 
     @property
     def point_inverse(self) -> np.ndarray:
         """int64 ``(N,)``: the voxel row of every input point (all scans concatenated)."""
-        if self._inverse is None:
-            raise ValueError("this tensor was not made by SparseTensor.from_points, so it has no point map")
-        return self._inverse
+        inverse = self.manager.point_inverse
+        if inverse is None:
+            raise ValueError("this tensor does not descend from SparseTensor.from_points, so it has no point map")
+        return inverse
 
     def to_points(self, *, split: bool = False) -> torch.Tensor | list[torch.Tensor]:
         """Slice voxel features back to every input point: ``feats[inverse]``.
@@ -158,8 +155,8 @@ class SparseTensor:
             raise ValueError(f"to_points needs a stride-1 tensor, this one has stride {self.stride}")
         per_point = self.feats.index_select(0, torch.from_numpy(self.point_inverse))
         if split:
-            assert self._scan_sizes is not None
-            return list(torch.split(per_point, self._scan_sizes))
+            assert self.manager.scan_sizes is not None
+            return list(torch.split(per_point, self.manager.scan_sizes))
         return per_point
 
 
