@@ -1,0 +1,343 @@
+"""Side-by-side benchmark of the tenext engine against its peers, all measured in ONE run.
+
+    python benches/bench_engine.py            # everything (about 10-20 minutes on 2 cores)
+    python benches/bench_engine.py --quick    # fewer repeats, no 0.05 m conv grid
+    python benches/bench_engine.py --parts voxelize,kmap
+
+Peers, each optional (reported as n/a when not installed): numpy baselines (packed int64 keys with
+np.unique / np.searchsorted), spconv 2.3.8 (`pip install spconv==2.3.8`, CPU build; its convs are
+timed at 1 thread because its multi-threaded CPU path is wrong), Open3D (`pip install open3d-cpu`,
+needs Debian's libusb-1.0-0) and the fixed torch peer (per offset index_select -> mm -> index_add_
+on the same map, float32). Kernel-map timings start from a shuffled int32 (N, 4) numpy array and
+end with the outputs the conv consumes; nothing is cached between timed calls. Every table prints
+ratios (peer time / tenext time: > 1 means tenext is faster).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import tenext
+from tenext._scan import demo_scan
+from tenext.sparse.conv import MapTensors, sparse_conv
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_SCAN = REPO.parent / "shared" / "data" / "real" / "semantickitti" / "seq00_000000_mini-kitti" / "000000.bin"
+THREADS = 2
+
+
+def timeit(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
+    """Median wall time of ``fn`` in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(samples)
+
+
+def fmt_ms(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:9.2f}"
+
+
+def fmt_ratio(peer: float | None, ours: float | None) -> str:
+    return "n/a" if peer is None or ours is None or ours <= 0 else f"{peer / ours:6.1f}x"
+
+
+def table(title: str, header: list[str], rows: list[list[str]]) -> None:
+    print(f"\n## {title}")
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)] if rows else [len(h) for h in header]
+    print(" | ".join(h.rjust(w) for h, w in zip(header, widths)))
+    print("-+-".join("-" * w for w in widths))
+    for r in rows:
+        print(" | ".join(c.rjust(w) for c, w in zip(r, widths)))
+    sys.stdout.flush()
+
+
+# --------------------------------------------------------------------------- inputs
+def load_inputs() -> dict[str, np.ndarray]:
+    scans = {"simulated 64-beam": demo_scan()[:, :3].copy()}
+    if REAL_SCAN.exists():
+        scans["real KITTI seq00"] = np.fromfile(REAL_SCAN, dtype=np.float32).reshape(-1, 4)[:, :3].copy()
+    return scans
+
+
+def shuffled_coords(points: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:
+    coords, _ = tenext.ops.voxelize(points, voxel, batch=np.zeros(points.shape[0], np.int32))
+    rng = np.random.default_rng(seed)
+    return np.ascontiguousarray(coords[rng.permutation(coords.shape[0])])
+
+
+# --------------------------------------------------------------------------- numpy baselines
+BIAS = 1 << 19  # 20-bit fields: coordinates within +-2^19 voxels
+
+
+def pack_np(c: np.ndarray) -> np.ndarray:
+    c = c.astype(np.int64)
+    return (c[:, 0] << 60) | ((c[:, 1] + BIAS) << 40) | ((c[:, 2] + BIAS) << 20) | (c[:, 3] + BIAS)
+
+
+def numpy_voxelize(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    q = np.floor(points.astype(np.float64) / voxel).astype(np.int64) + BIAS
+    keys = (q[:, 0] << 40) | (q[:, 1] << 20) | q[:, 2]
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    return uniq, inverse
+
+
+def numpy_kernel_map(in_coords: np.ndarray, out_coords: np.ndarray, k: int, step: int = 1) -> tuple:
+    keys_in = pack_np(in_coords)
+    order = np.argsort(keys_in, kind="stable")
+    sorted_keys = keys_in[order]
+    keys_out = pack_np(out_coords)
+    lo = -(k - 1) // 2 if k % 2 else 0
+    rng = range(lo, lo + k)
+    ins, outs, ptr = [], [], [0]
+    for dx in rng:
+        for dy in rng:
+            for dz in rng:
+                probe = keys_out + ((dx * step) << 40) + ((dy * step) << 20) + dz * step
+                pos = np.searchsorted(sorted_keys, probe)
+                pos[pos == sorted_keys.shape[0]] = 0
+                hit = sorted_keys[pos] == probe
+                out = np.flatnonzero(hit)
+                ins.append(order[pos[out]])
+                outs.append(out)
+                ptr.append(ptr[-1] + out.shape[0])
+    return np.concatenate(ins).astype(np.int32), np.concatenate(outs).astype(np.int32), np.asarray(ptr)
+
+
+# --------------------------------------------------------------------------- peers (optional)
+def try_spconv():
+    try:
+        import spconv.pytorch as spconv  # noqa: F401
+        from spconv.core import ConvAlgo  # noqa: F401
+        from spconv.pytorch import ops as spops
+        from spconv.pytorch.utils import PointToVoxel  # noqa: F401
+
+        # spconv's CPU backward asks for a CUDA stream on CPU-only torch (BASELINES.md).
+        spops.get_current_stream = lambda: 0  # type: ignore[attr-defined]
+        import spconv.pytorch.conv as spconv_conv
+
+        if hasattr(spconv_conv, "get_current_stream"):
+            spconv_conv.get_current_stream = lambda: 0
+        return sys.modules["spconv.pytorch"]
+    except Exception as e:  # noqa: BLE001 - any import failure just means "not installed"
+        print(f"# spconv not available: {type(e).__name__}: {e}")
+        return None
+
+
+def try_open3d():
+    try:
+        import open3d as o3d
+
+        return o3d
+    except Exception as e:  # noqa: BLE001
+        print(f"# open3d not available: {type(e).__name__}: {e}")
+        return None
+
+
+def spconv_grid(coords: np.ndarray, pad_to: int = 8) -> tuple[torch.Tensor, list[int]]:
+    """Shift coordinates to be non-negative; pad the spatial shape (spconv drops odd last planes)."""
+    c = coords.astype(np.int64).copy()
+    c[:, 1:] -= c[:, 1:].min(axis=0)
+    c[:, 1:] -= c[:, 1:].min(axis=0) % 2  # keep the origin at a multiple of the stride
+    shape = [int(-(-(m + 1) // pad_to) * pad_to) for m in c[:, 1:].max(axis=0)]
+    return torch.from_numpy(c.astype(np.int32)), shape
+
+
+# --------------------------------------------------------------------------- sections
+def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
+    rows = []
+    for name, pts in scans.items():
+        pts64 = pts.astype(np.float64)
+        for v in (0.05, 0.2):
+            ours = timeit(lambda: tenext.ops.voxelize(pts, v), reps)
+            n_vox = tenext.ops.voxelize(pts, v)[0].shape[0]
+            npy = timeit(lambda: numpy_voxelize(pts, v), reps)
+            spc = o3t = None
+            if sp is not None:
+                from spconv.pytorch.utils import PointToVoxel
+
+                lo, hi = pts.min(axis=0) - v, pts.max(axis=0) + v
+                gen = PointToVoxel(vsize_xyz=[v] * 3, coors_range_xyz=[*lo.tolist(), *hi.tolist()], num_point_features=3,
+                                   max_num_voxels=pts.shape[0], max_num_points_per_voxel=1)
+                pc = torch.from_numpy(pts)
+                try:
+                    spc = timeit(lambda: gen.generate_voxel_with_id(pc), reps)
+                except Exception as e:  # noqa: BLE001
+                    print(f"# spconv PointToVoxel failed at {v} m: {e}")
+            if o3d is not None:
+                pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts64))
+                lo, hi = pcd.get_min_bound() - v, pcd.get_max_bound() + v
+                o3t = timeit(lambda: pcd.voxel_down_sample_and_trace(v, lo, hi, False), max(3, reps // 3), warmup=1)
+            rows.append([name, f"{v}", f"{pts.shape[0]:,}", f"{n_vox:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc), fmt_ms(o3t),
+                         fmt_ratio(npy, ours), fmt_ratio(spc, ours), fmt_ratio(o3t, ours)])
+    table("voxelize with inverse map (ms, median)",
+          ["input", "voxel m", "points", "voxels", "tenext", "numpy unique", "spconv P2V", "open3d", "vs numpy", "vs spconv",
+           "vs open3d"], rows)
+
+
+def tenext_map_for_conv(in_c: np.ndarray, out_c: np.ndarray, k: int) -> MapTensors:
+    """Everything the conv consumes, from coordinates: the map plus its torch conversion."""
+    km = tenext.ops.kernel_map(in_c, out_c, k)
+    return MapTensors.from_map(km, n_out=out_c.shape[0])
+
+
+def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
+    rows = []
+    for name, pts in scans.items():
+        for v in (0.05, 0.2):
+            c = shuffled_coords(pts, v)
+            coarse, _ = tenext.ops.downsample(c, 2)
+            cases = [("subm k=3", c, c, 3), ("subm k=7", c, c, 7), ("k=2 s=2", c, coarse, 2)]
+            for label, a, b, k in cases:
+                ours = timeit(lambda: tenext_map_for_conv(a, b, k), reps)
+                pairs = len(tenext.ops.kernel_map(a, b, k))
+                slow = k == 7 and c.shape[0] > 60_000
+                npy = timeit(lambda: numpy_kernel_map(a, b, k), max(3, reps // 3) if slow else reps, warmup=1)
+                spc = None
+                if sp is not None:
+                    from spconv.core import ConvAlgo
+                    from spconv.pytorch import ops as spops
+
+                    idx, shape = spconv_grid(a)
+                    subm = label.startswith("subm")
+                    stride, pad = ([1] * 3, [k // 2] * 3) if subm else ([2] * 3, [0] * 3)
+                    torch.set_num_threads(1)
+                    try:
+                        spc = timeit(lambda: spops.get_indice_pairs(idx, 1, shape, ConvAlgo.Native, [k] * 3, stride, pad, [1] * 3,
+                                                                    [0] * 3, subm=subm), max(3, reps // 3) if slow else reps, warmup=1)
+                    except Exception as e:  # noqa: BLE001
+                        print(f"# spconv get_indice_pairs failed ({label}): {e}")
+                    torch.set_num_threads(THREADS)
+                rows.append([name, f"{v}", label, f"{a.shape[0]:,}", f"{pairs:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc),
+                             fmt_ratio(npy, ours), fmt_ratio(spc, ours)])
+    table("kernel maps from shuffled int32 coords (ms, median; tenext includes the conv's map conversion)",
+          ["input", "voxel m", "map", "voxels", "pairs", "tenext", "numpy", "spconv 1thr", "vs numpy", "vs spconv"], rows)
+
+
+def torch_peer_conv(feats: torch.Tensor, weight: torch.Tensor, per_offset: list[tuple[int, torch.Tensor, torch.Tensor]],
+                    n_out: int) -> torch.Tensor:
+    out = feats.new_zeros((n_out, weight.shape[2]))
+    for k, in_k, out_k in per_offset:
+        out = out.index_add(0, out_k, feats.index_select(0, in_k) @ weight[k])
+    return out
+
+
+def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None:
+    rows = []
+    inputs = []
+    for name, pts in scans.items():
+        for v in ((0.2,) if quick else (0.05, 0.2)):
+            inputs.append((name, v, shuffled_coords(pts, v)))
+    for name, v, c in inputs:
+        for k in (3, 7):
+            m = tenext_map_for_conv(c, c, k)
+            per_offset = [(kk, m.in_idx[lo:hi], m.out_idx[lo:hi]) for kk, lo, hi in m.active]
+            n = c.shape[0]
+            for ch in (8, 16, 24, 32, 64):
+                torch.manual_seed(0)
+                x = torch.randn(n, ch)
+                w = torch.randn(k**3, ch, ch) / (ch * k**3) ** 0.5
+                r = max(3, reps // 3) if (v == 0.05 and k == 7 and ch >= 32) else reps
+                y_ours = sparse_conv(x, w, m)
+                y_peer = torch_peer_conv(x, w, per_offset, n)
+                err = float((y_ours - y_peer).abs().max() / y_peer.abs().max().clamp_min(1e-30))
+                t_ours = timeit(lambda: sparse_conv(x, w, m), r)
+                t_peer = timeit(lambda: torch_peer_conv(x, w, per_offset, n), r)
+
+                def fb_ours() -> None:
+                    xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
+                    sparse_conv(xr, wr, m).sum().backward()
+
+                def fb_peer() -> None:
+                    xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
+                    torch_peer_conv(xr, wr, per_offset, n).sum().backward()
+
+                tb_ours, tb_peer = timeit(fb_ours, r), timeit(fb_peer, r)
+                t_sp = tb_sp = None
+                if sp is not None:
+                    t_sp, tb_sp = spconv_conv_times(sp, c, ch, k, r)
+                best_f = min(t for t in (t_peer, t_sp) if t is not None)
+                best_fb = min(t for t in (tb_peer, tb_sp) if t is not None)
+                flops = 2.0 * m.n_pairs * ch * ch
+                rows.append([f"{name} {v}", f"{k}", f"{ch}", f"{m.n_pairs:,}", fmt_ms(t_ours), fmt_ms(t_peer), fmt_ms(t_sp),
+                             fmt_ratio(best_f, t_ours), f"{flops / t_ours / 1e6:6.1f}", fmt_ms(tb_ours), fmt_ms(tb_peer),
+                             fmt_ms(tb_sp), fmt_ratio(best_fb, tb_ours), f"{err:.1e}"])
+    table(f"submanifold Conv3d with a cached map (ms, median; torch peer at {THREADS} threads, spconv at 1 thread; "
+          "'vs best' = fastest correct peer / tenext)",
+          ["input m", "k", "C", "pairs", "fwd tenext", "fwd torch", "fwd spconv", "fwd vs best", "GFLOP/s", "f+b tenext",
+           "f+b torch", "f+b spconv", "f+b vs best", "rel err"], rows)
+
+
+def spconv_conv_times(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> tuple[float | None, float | None]:
+    from spconv.core import ConvAlgo
+
+    idx, shape = spconv_grid(coords)
+    torch.set_num_threads(1)
+    try:
+        conv = sp.SubMConv3d(ch, ch, k, padding=k // 2, bias=False, indice_key="bench", algo=ConvAlgo.Native)
+        feats = torch.randn(coords.shape[0], ch)
+        x = sp.SparseConvTensor(feats, idx, shape, 1)
+        conv(x)  # builds and caches the pairs in x.indice_dict
+        fwd = timeit(lambda: conv(x), reps)
+
+        def fb() -> None:
+            xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=x.indice_dict)
+            conv(xr).features.sum().backward()
+
+        fb_t = timeit(fb, reps)
+        return fwd, fb_t
+    except Exception as e:  # noqa: BLE001
+        print(f"# spconv conv failed (C={ch}, k={k}): {type(e).__name__}: {e}")
+        return None, None
+    finally:
+        torch.set_num_threads(THREADS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="fewer repeats; conv grid at 0.2 m only")
+    parser.add_argument("--parts", default="voxelize,kmap,conv")
+    parser.add_argument("--repeats", type=int, default=None)
+    args = parser.parse_args(argv)
+    info = tenext.build_info()
+    print(f"# tenext {tenext.__version__} from {Path(tenext.__file__).parent}")
+    print(f"# build_info: {info}")
+    if info["profile"] != "release":
+        print("refusing to benchmark a debug build: install the release wheel (pip install .)", file=sys.stderr)
+        return 2
+    if info.get("target_features_native"):
+        print("refusing: this build was compiled with target-cpu=native; benchmark the portable wheel", file=sys.stderr)
+        return 2
+    torch.set_num_threads(THREADS)
+    tenext.set_num_threads(THREADS)
+    print(f"# torch {torch.__version__}, {THREADS} threads; machine: {os.cpu_count()} cpus")
+    reps = args.repeats or (5 if args.quick else 15)
+    scans = load_inputs()
+    for name, pts in scans.items():
+        print(f"# input {name}: {pts.shape[0]:,} points")
+    sp, o3d = try_spconv(), try_open3d()
+    parts = set(args.parts.split(","))
+    if "voxelize" in parts:
+        bench_voxelize(scans, reps, sp, o3d)
+    if "kmap" in parts:
+        bench_kernel_maps(scans, reps, sp)
+    if "conv" in parts:
+        bench_conv(scans, max(3, reps // 2), sp, args.quick)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
