@@ -1,0 +1,9 @@
+"""TE-NeXt and its ablation baselines: ``create_model(name, **overrides)`` and ``list_models()``."""
+
+from __future__ import annotations
+
+from tenext.models import zoo as _zoo  # noqa: F401  (registers the variants)
+from tenext.models._registry import create_model, list_models, register_model
+from tenext.models.unet import SparseUNet, UNetConfig
+
+__all__ = ["SparseUNet", "UNetConfig", "create_model", "list_models", "register_model"]

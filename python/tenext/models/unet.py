@@ -1,0 +1,129 @@
+"""One sparse U-Net skeleton for TE-NeXt and the MinkUNet ablation baselines.
+
+Stem, four encoder stages (a k=2 stride-2 conv, then blocks), four decoder stages (a k=2 stride-2
+transposed conv, a concatenated skip where configured, then blocks) and a per-voxel linear head.
+The skips are built in one place (`SparseUNet.forward`); variants differ only in depths, widths,
+block type, norm, activation, block kernel and which strides keep a skip.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+import tenext.nn as tn
+from tenext.models.blocks import BasicBlock, Bottleneck, ConvNeXtBlock, SEBasicBlock, TeNextBlock, get_act_layer, get_norm_layer
+from tenext.sparse.tensor import SparseTensor, cat
+
+__all__ = ["SparseUNet", "UNetConfig", "drop_path_rates"]
+
+BLOCKS: dict[str, type[nn.Module]] = {
+    "tenext": TeNextBlock,
+    "basic": BasicBlock,
+    "bottleneck": Bottleneck,
+    "se": SEBasicBlock,
+    "convnext": ConvNeXtBlock,
+}
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    """Everything that distinguishes one U-Net variant from another."""
+
+    block: str = "tenext"
+    depths: tuple[int, ...] = (1,) * 8
+    planes: tuple[int, ...] = (32, 64, 128, 256, 256, 128, 96, 96)
+    stem_channels: int = 32
+    stem_kernel: int = 5
+    block_kernel: int = 7
+    skip_strides: tuple[int, ...] = (8, 4)
+    norm: str = "ln"
+    act: str = "relu"
+    in_channels: int = 1
+    out_channels: int = 1
+    drop_path_rate: float = 0.3
+    per_sample_drop: bool = False
+
+
+def drop_path_rates(rate: float, depths: Sequence[int]) -> list[list[float]]:
+    """Per-block DropPath rates rising linearly from 0 to ``rate`` over all blocks, grouped by stage."""
+    total = sum(depths)
+    flat = torch.linspace(0.0, rate, total).tolist() if total > 1 else [0.0] * total
+    out, i = [], 0
+    for d in depths:
+        out.append(flat[i:i + d])
+        i += d
+    return out
+
+
+class SparseUNet(nn.Module):
+    """A sparse U-Net over 4 strided levels; one logit per voxel.
+
+    Args:
+        cfg: the variant's `UNetConfig`.
+    """
+
+    def __init__(self, cfg: UNetConfig) -> None:
+        super().__init__()
+        if len(cfg.depths) != 8 or len(cfg.planes) != 8:
+            raise ValueError("depths and planes need 8 entries (4 encoder + 4 decoder stages)")
+        self.cfg = cfg
+        norm, act = get_norm_layer(cfg.norm), get_act_layer(cfg.act)
+        block_cls = BLOCKS[cfg.block]
+        expansion = getattr(block_cls, "expansion", 1)
+        rates = drop_path_rates(cfg.drop_path_rate, cfg.depths) if cfg.block == "tenext" else [[0.0] * d for d in cfg.depths]
+
+        def make_block(c_in: int, planes: int, rate: float) -> nn.Module:
+            if cfg.block == "tenext":
+                return TeNextBlock(c_in, planes, cfg.block_kernel, rate, cfg.per_sample_drop)
+            return block_cls(c_in, planes, cfg.block_kernel, norm=cfg.norm, act=cfg.act)
+
+        def make_stage(c_in: int, planes: int, depth: int, stage_rates: list[float]) -> tuple[nn.Sequential, int]:
+            blocks = []
+            for j in range(depth):
+                blocks.append(make_block(c_in, planes, stage_rates[j]))
+                c_in = planes * expansion
+            return nn.Sequential(*blocks), c_in
+
+        def conv_norm_act(conv: Callable[[], nn.Module], c_out: int) -> nn.Sequential:
+            return nn.Sequential(conv(), norm(c_out), act())
+
+        self.stem = conv_norm_act(lambda: tn.Conv3d(cfg.in_channels, cfg.stem_channels, cfg.stem_kernel), cfg.stem_channels)
+        c = cfg.stem_channels
+        skip_channels = {1: c}
+        self.down = nn.ModuleList()
+        self.encoder = nn.ModuleList()
+        for i in range(4):
+            self.down.append(conv_norm_act(lambda c=c: tn.Conv3d(c, c, 2, stride=2), c))
+            stage, c = make_stage(c, cfg.planes[i], cfg.depths[i], rates[i])
+            self.encoder.append(stage)
+            skip_channels[2 ** (i + 1)] = c
+        self.up = nn.ModuleList()
+        self.decoder = nn.ModuleList()
+        for i in range(4):
+            target_stride = 2 ** (3 - i)
+            c_up = cfg.planes[4 + i]
+            self.up.append(conv_norm_act(lambda c=c, c_up=c_up: tn.ConvTranspose3d(c, c_up, 2, stride=2), c_up))
+            c_in = c_up + (skip_channels[target_stride] if target_stride in cfg.skip_strides else 0)
+            stage, c = make_stage(c_in, cfg.planes[4 + i], cfg.depths[4 + i], rates[4 + i])
+            self.decoder.append(stage)
+        self.head = tn.Linear(c, cfg.out_channels, bias=True)
+        self.threshold = 0.5
+        """Decision threshold on the sigmoid probability (set from validation when trained)."""
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        """Per-voxel logits on the input's stride-1 coordinates."""
+        h = self.stem(x)
+        skips = {1: h}
+        for down, stage in zip(self.down, self.encoder, strict=True):
+            h = stage(down(h))
+            skips[h.stride] = h
+        for up, stage in zip(self.up, self.decoder, strict=True):
+            h = up(h)
+            if h.stride in self.cfg.skip_strides:
+                h = cat(h, skips[h.stride])
+            h = stage(h)
+        return self.head(h)
