@@ -242,3 +242,34 @@ def test_every_model_runs_forward_and_backward(name: str, small_scans: list[np.n
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert any(float(g.abs().sum()) > 0 for g in grads)
     assert y.to_points().shape == (sum(len(s) for s in small_scans), 1)
+
+
+# ----------------------------------------------------------------------------- MinkowskiEngine weights
+@pytest.mark.parametrize("k", [2, 3])
+def test_from_minkowski_permutes_kernel_rows_to_match_the_dense_reference(k: int) -> None:
+    """An ME kernel (x-fastest rows) with a distinct value per offset, loaded and checked densely."""
+    c_in, c_out = 2, 3
+    torch.manual_seed(0)
+    dense_w = torch.randn(c_out, c_in, k, k, k, dtype=torch.float64)  # Wd[:, :, ix, iy, iz]
+    me_kernel = torch.empty(k**3, c_in, c_out, dtype=torch.float64)
+    for ix in range(k):
+        for iy in range(k):
+            for iz in range(k):
+                me_kernel[ix + k * iy + k * k * iz] = dense_w[:, :, ix, iy, iz].T
+    conv = tenext.nn.Conv3d(c_in, c_out, k).double()
+    missing = conv.load_state_dict(tenext.models.from_minkowski({"kernel": me_kernel}), strict=False)
+    assert not missing.unexpected_keys
+    coords = random_sites(300, seed=3)
+    feats = torch.randn(len(coords), c_in, dtype=torch.float64)
+    y = conv(tenext.SparseTensor(feats, coords)).feats
+    grid = torch.zeros(1, c_in, GRID, GRID, GRID, dtype=torch.float64)
+    grid[0, :, coords[:, 1], coords[:, 2], coords[:, 3]] = feats.T
+    if k % 2:
+        ref = F.conv3d(grid, dense_w, padding=(k - 1) // 2)
+    else:  # even kernels span offsets 0..k-1: output o reads o + d, so pad the input on the high side only
+        ref = F.conv3d(F.pad(grid, (0, k - 1) * 3), dense_w)
+    expect = ref[0, :, coords[:, 1], coords[:, 2], coords[:, 3]].T
+    torch.testing.assert_close(y, expect, rtol=0, atol=1e-12)
+    # without the permutation the result differs (the test can fail)
+    conv.weight.data.copy_(me_kernel)
+    assert float((conv(tenext.SparseTensor(feats, coords)).feats - expect).abs().max()) > 1e-6
