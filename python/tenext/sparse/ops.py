@@ -44,13 +44,20 @@ def _voxel_size3(voxel_size: float | Sequence[float]) -> tuple[float, float, flo
 
 
 def _points_array(points: npt.ArrayLike) -> np.ndarray:
+    """Check ``points`` is a C-contiguous float32/float64 ``(N, 3)`` array (torch tensors are converted).
+
+    The C-contiguity check must happen here: the binding's slice view also accepts F-contiguous
+    arrays and would read their column-major buffer as rows.
+    """
     if isinstance(points, torch.Tensor):
-        points = points.detach().cpu().numpy()
+        points = points.detach().cpu().contiguous().numpy()
     arr = np.asarray(points)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {arr.shape}")
     if arr.dtype not in (np.float32, np.float64):
         raise ValueError(f"points must be float32 or float64, got {arr.dtype}")
+    if not arr.flags.c_contiguous:
+        raise ValueError("points must be C-contiguous (use numpy.ascontiguousarray)")
     return arr
 
 
@@ -273,3 +280,33 @@ def kernel_offsets(kernel_size: int) -> np.ndarray:
     [[-1, -1, -1], [-1, -1, 0]]
     """
     return _core.kernel_offsets(int(kernel_size))
+
+
+def conv_plan(in_idx: np.ndarray, out_idx: np.ndarray, offset_ptr: np.ndarray, n_in: int, n_out: int) -> _core.ConvPlan:
+    """Prepare a kernel map (int32 pair arrays, int64 ``offset_ptr``) for the fused convolution kernels."""
+    return _core.ConvPlan(
+        np.ascontiguousarray(in_idx, dtype=np.int32),
+        np.ascontiguousarray(out_idx, dtype=np.int32),
+        np.ascontiguousarray(offset_ptr, dtype=np.int64),
+        int(n_in),
+        int(n_out),
+    )
+
+
+def _f32_numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`` in the Rust core (float32)."""
+    return torch.from_numpy(plan.forward(_f32_numpy(feats), _f32_numpy(weight)))
+
+
+def fused_conv_backward_features(plan: _core.ConvPlan, grad_out: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """The feature gradient of `fused_conv_forward`: ``(N_in, C_in)``."""
+    return torch.from_numpy(plan.backward_features(_f32_numpy(grad_out), _f32_numpy(weight)))
+
+
+def fused_conv_backward_weight(plan: _core.ConvPlan, feats: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+    """The weight gradient of `fused_conv_forward`: ``(K, C_in, C_out)``."""
+    return torch.from_numpy(plan.backward_weight(_f32_numpy(feats), _f32_numpy(grad_out)))
