@@ -1,0 +1,51 @@
+"""The procedural LiDAR simulator: determinism, file format, and the hazards that defeat height rules."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tenext.data import LidarScans, find_scans
+from tenext.data.synthetic import CLASSES, TRAVERSABLE, Scene, Sensor, write_scan
+
+SMALL = Sensor(beams=32, columns=512)
+
+
+def test_same_seed_same_scan_and_different_seeds_differ() -> None:
+    a_pts, a_cls = Scene(3).scan(SMALL)
+    b_pts, b_cls = Scene(3).scan(SMALL)
+    np.testing.assert_array_equal(a_pts, b_pts)
+    np.testing.assert_array_equal(a_cls, b_cls)
+    c_pts, _ = Scene(4).scan(SMALL)
+    assert a_pts.shape != c_pts.shape or not np.array_equal(a_pts, c_pts)
+    assert set(np.unique(a_cls).tolist()) <= set(CLASSES)
+
+
+def test_written_files_read_back_through_the_dataset_layer(tmp_path: Path) -> None:
+    path = write_scan(tmp_path, 5, SMALL)
+    assert path.name == "000005.bin" and path.with_suffix(".label").exists()
+    assert not list(tmp_path.glob("*.tmp"))
+    ds = LidarScans(find_scans(tmp_path), label_map="synthetic")
+    scan = ds[0]
+    pts, cls = Scene(5).scan(SMALL)
+    np.testing.assert_array_equal(scan.points, pts)
+    np.testing.assert_array_equal(scan.labels, np.isin(cls, list(TRAVERSABLE)).astype(np.int8))
+
+
+def test_scenes_mix_classes_that_height_alone_cannot_separate() -> None:
+    seen: set[int] = set()
+    trav = []
+    for seed in range(6):
+        pts, cls = Scene(seed).scan()
+        seen |= set(np.unique(cls).tolist())
+        trav.append(np.isin(cls, list(TRAVERSABLE)).mean())
+        # grass returns sit at most 0.4 m above the ground cell beneath them
+        scene = Scene(seed)
+        g = cls == 3
+        world_z = pts[g, 2] + scene.ground(np.array(0.0), np.array(0.0)) + Sensor().height
+        above = world_z - scene.ground(pts[g, 0], pts[g, 1])
+        assert np.percentile(above, 99.9) <= 0.4 + 0.05  # (a return at a cell edge may see its neighbour)
+    # hazards and both kinds of low obstacles appear
+    assert {11, 12, 22, 23, 21, 3}.issubset(seen), sorted(seen)
+    assert 0.3 < float(np.mean(trav)) < 0.9
