@@ -158,3 +158,26 @@ def test_cli_reports_bad_config_in_one_line(tmp_path: Path, capsys: pytest.Captu
     assert main(["--set", "optim.nope=1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown key(s) nope" in err[0]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_torchrun_two_ranks_on_gloo(tmp_path: Path, synth_dir: Path) -> None:
+    args = tiny_config(tmp_path, synth_dir, "ddp", epochs=1)
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
+                "--master-port", str(free_port())]
+    cmd = torchrun + ["-m", "tenext.train", "--no-progress"] + [a for s in args for a in ("--set", s)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", TENEXT_NUM_THREADS="1")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-3000:])
+    rows = (tmp_path / "ddp" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 2  # only rank 0 writes
+    assert proc.stdout.count("best validation F1") == 1
+    state = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    assert state["epoch"] == 1 and 0 <= state["threshold"] <= 1

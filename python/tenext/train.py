@@ -11,6 +11,7 @@ validation F1, with its threshold) and ``metrics.csv``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 __all__ = ["main"]
@@ -36,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScanFileError, CheckpointError, ValueError) as e:
         print(f"tenext.train: error: {e}", file=sys.stderr)
         return 2
+    if os.environ.get("RANK", "0") != "0":  # under torchrun only rank 0 reports
+        return 0
     print(f"best validation F1 {result.best_f1:.4f} at threshold {result.best_threshold:.3f} after "
           f"{result.epochs_run} epochs{' (early stop)' if result.stopped_early else ''}; checkpoints in {result.out_dir}")
     return 0

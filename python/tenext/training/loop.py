@@ -296,7 +296,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Any = print, progress:
         row: dict[str, Any] = {"epoch": epoch, "train_loss": train_loss, "lr": opt.param_groups[0]["lr"],
                                "seconds": time.perf_counter() - t_epoch}
         if len(val_scans):
-            hist = validate(net, val_scans, cfg, dist)
+            hist = validate(model, val_scans, cfg, dist)  # unwrapped: DDP's forward syncs buffers on every rank
             m = hist.best_f1()
             threshold = m.threshold
             row.update({f"val_{k}": v for k, v in m.as_dict().items() if k not in ("tp", "fp", "tn", "fn")})
