@@ -14,9 +14,18 @@ fn main() {
         for i in (1..c.len()).rev() { c.swap(i, rng.next() as usize % (i + 1)); }
     }
     let out = if stride == 1 { c.clone() } else { downsample(&c, stride, 1).unwrap().coords };
+    let c0 = cpu_ms();
     let mut t: Vec<f64> = (0..reps).map(|_| { let s = std::time::Instant::now();
         let m = if stride == 1 { kernel_map(&c, &c, k) } else { kernel_map(&c, &out, k) }.unwrap();
         std::hint::black_box(m); s.elapsed().as_secs_f64() * 1e3 }).collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    println!("median {:.2} ms", t[reps / 2]);
+    println!("median {:.2} ms, cpu {:.2} ms/rep", t[reps / 2], (cpu_ms() - c0) / reps as f64);
+}
+
+/// Process CPU time (user + system) in ms, from /proc/self/stat (100 Hz ticks): robust to other
+/// work on a shared machine, unlike wall time.
+fn cpu_ms() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let f: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    (f.get(11).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0) + f.get(12).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0)) * 10.0
 }

@@ -56,7 +56,7 @@ pub fn downsample(coords: &[[i32; 4]], stride: i32, tensor_stride: i32) -> Resul
     let u = unique(&keys);
     Ok(Downsampled {
         coords: u.keys.iter().map(|&k| unpack_key(k)).collect(),
-        inverse: u.inverse.iter().map(|&v| v as i64).collect(),
+        inverse: u.inverse,
     })
 }
 

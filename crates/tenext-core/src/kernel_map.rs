@@ -18,7 +18,7 @@
 use crate::error::{Error, Result};
 use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
 use crate::parallel;
-use crate::sort::argsort;
+use crate::sort::{argsort, split_lengths};
 
 /// Largest supported kernel size (31³ = 29,791 offsets).
 pub const MAX_KERNEL_SIZE: u32 = 31;
@@ -153,61 +153,76 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     check_coords(in_coords, 0)?;
 
     let offsets = kernel_offsets(p.kernel_size);
-    let same_set = std::ptr::eq(in_coords, out_coords);
-    let input = SortedSet::new(in_coords);
-    if let Some(w) = input.keys.windows(2).find(|w| w[0] == w[1]) {
+    let (input, in_keys) = SortedSet::new(in_coords);
+    if let Some(w) = in_keys.windows(2).find(|w| w[0] == w[1]) {
         return Err(Error::invalid(format!("in_coords has duplicate rows ({:?})", crate::key::unpack_key(w[0]))));
     }
-    let output = if same_set { None } else { Some(SortedSet::new(out_coords)) };
+    drop(in_keys);
+    // The same slice for both sides (a submanifold map) shares one sort.
+    let output = (!std::ptr::eq(in_coords, out_coords)).then(|| SortedSet::new(out_coords).0);
     let output = output.as_ref().unwrap_or(&input);
 
     let sign = if p.transposed { -1 } else { 1 };
     let axis = AxisDeltas::new(p.kernel_size, sign * p.tensor_stride * p.dilation);
-    let rows = gather_pairs_per_output(&input, output, &axis);
-    let (in_idx, out_idx, offset_ptr) = group_by_offset(&rows, &input.perm, &output.perm, offsets.len())?;
+    let lists = gather_pairs(&input, output, &axis, offsets.len());
+    let (in_idx, out_idx, offset_ptr) = assemble(&lists, &input, output, offsets.len())?;
     Ok(KernelMap { offsets, in_idx, out_idx, offset_ptr })
 }
 
 /// A coordinate set sorted by key, split into (b, x, y) columns.
 struct SortedSet {
-    keys: Vec<u64>,
-    /// Sorted position -> caller's row.
-    perm: Vec<u32>,
+    /// Sorted position -> caller's row; `None` when the caller's rows are already sorted.
+    perm: Option<Vec<u32>>,
     /// Column key (`key >> AXIS_BITS`) of each column, ascending.
     col_keys: Vec<u64>,
     /// Column `c` is sorted positions `col_start[c]..col_start[c + 1]`.
     col_start: Vec<u32>,
+    /// z of each sorted position (precomputed: the inner loops read it for every candidate).
+    z: Vec<i32>,
 }
 
 impl SortedSet {
-    fn new(coords: &[[i32; 4]]) -> Self {
-        let sorted = argsort(&pack_all(coords));
+    /// The sorted set and its sorted keys. Sorted input (a voxelize or downsample result, or a
+    /// coarser set of the encoder) is detected and not sorted again.
+    fn new(coords: &[[i32; 4]]) -> (Self, Vec<u64>) {
+        let keys = pack_all(coords);
+        let sorted_already = parallel::map_tasks(keys.len().div_ceil(1 << 15), |t| {
+            let piece = &keys[t << 15..((t + 1) << 15).min(keys.len())];
+            piece.windows(2).all(|w| w[0] <= w[1]) && (t == 0 || keys[(t << 15) - 1] <= piece[0])
+        });
+        let (keys, perm) = if sorted_already.iter().all(|&b| b) {
+            (keys, None)
+        } else {
+            let s = argsort(&keys);
+            (s.keys, Some(s.perm))
+        };
         let mut col_keys = Vec::new();
         let mut col_start = Vec::new();
-        for (j, &k) in sorted.keys.iter().enumerate() {
+        let mut prev = u64::MAX;
+        for (j, &k) in keys.iter().enumerate() {
             let ck = k >> AXIS_BITS;
-            if col_keys.last() != Some(&ck) {
+            if ck != prev {
                 col_keys.push(ck);
                 col_start.push(j as u32);
+                prev = ck;
             }
         }
-        col_start.push(sorted.keys.len() as u32);
-        SortedSet { keys: sorted.keys, perm: sorted.perm, col_keys, col_start }
+        col_start.push(keys.len() as u32);
+        let z = parallel::map_chunks(&keys, |&k| ((k & ((1 << AXIS_BITS) - 1)) as i64 - (1i64 << (AXIS_BITS - 1))) as i32);
+        (SortedSet { perm, col_keys, col_start, z }, keys)
     }
-
     #[inline]
-    fn z(&self, j: usize) -> i32 {
-        ((self.keys[j] & ((1 << AXIS_BITS) - 1)) as i64 - (1i64 << (AXIS_BITS - 1))) as i32
+    fn row(&self, sorted_pos: usize) -> i32 {
+        self.perm.as_ref().map_or(sorted_pos, |p| p[sorted_pos] as usize) as i32
     }
 }
 
 /// The coordinate deltas of one axis, ascending, with the kernel index of each.
 struct AxisDeltas {
-    /// Smallest delta.
+    /// Smallest and largest delta.
     min: i32,
-    /// Spacing between consecutive deltas (>= 1).
-    step: i32,
-    /// Kernel index (ix / iy / iz) of the delta `min + j * step`.
+    max: i32,
+    /// `index[delta - min]`: the kernel index (ix / iy / iz) of a delta, `u32::MAX` off the grid.
     index: Vec<u32>,
     kernel_size: u32,
 }
@@ -216,189 +231,181 @@ impl AxisDeltas {
     fn new(kernel_size: u32, signed_step: i32) -> Self {
         let k = kernel_size as i32;
         let lo = if k % 2 == 1 { -(k - 1) / 2 } else { 0 };
-        let mut d: Vec<(i32, u32)> = (0..k).map(|i| (signed_step * (lo + i), i as u32)).collect();
-        d.sort_unstable();
-        AxisDeltas { min: d[0].0, step: signed_step.abs(), index: d.iter().map(|e| e.1).collect(), kernel_size }
+        let deltas: Vec<i32> = (0..k).map(|i| signed_step * (lo + i)).collect();
+        let (min, max) = (*deltas.iter().min().expect("k >= 1"), *deltas.iter().max().expect("k >= 1"));
+        // The table spans at most 2 * COORD_MAX + 1 entries (the reach check), 1 MiB for the
+        // largest legal reach, and 2k + 1 entries for the usual unit step.
+        let mut index = vec![u32::MAX; (max - min) as usize + 1];
+        for (i, &d) in deltas.iter().enumerate() {
+            index[(d - min) as usize] = i as u32;
+        }
+        AxisDeltas { min, max, index, kernel_size }
     }
-    #[inline]
-    fn max(&self) -> i32 {
-        self.min + self.step * (self.index.len() as i32 - 1)
-    }
-    /// The kernel index of `delta`, if it is on the grid.
+    /// The kernel index of `delta`, if it is one of the deltas.
     #[inline]
     fn lookup(&self, delta: i32) -> Option<u32> {
-        let rel = delta - self.min;
-        if rel < 0 || rel % self.step != 0 {
-            return None;
-        }
-        self.index.get((rel / self.step) as usize).copied()
+        self.index.get(delta.wrapping_sub(self.min) as u32 as usize).copied().filter(|&i| i != u32::MAX)
     }
 }
 
-/// Pairs of one block of outputs, in sorted-output order: `row_len[j]` entries per output, each
-/// `(offset << 32) | sorted input position`.
-struct RowBlock {
-    row_len: Vec<u32>,
-    entries: Vec<u64>,
-}
+/// Pairs of one task (a range of output columns) per kernel offset, each
+/// `sorted output position << 32 | sorted input position`, ascending.
+type OffsetLists = Vec<Vec<u64>>;
 
-/// One neighbouring input column of the output column being processed.
-struct NeighbourColumn {
-    base_k: u32,
-    cursor: usize,
-    end: usize,
-}
-
-fn gather_pairs_per_output(input: &SortedSet, output: &SortedSet, d: &AxisDeltas) -> Vec<RowBlock> {
+/// Finds every pair by walking the output columns in sorted order: one merge pointer per x
+/// delta into the input columns finds the neighbouring columns (the window's lower bound only
+/// grows with the output column key), and a two-pointer merge of z values pairs an output column
+/// with each neighbour column. For one offset, pairs come out in ascending output order.
+fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets: usize) -> Vec<OffsetLists> {
     let n_cols = output.col_keys.len();
     let chunk = parallel::chunk_len(n_cols, 256);
-    let n_tasks = n_cols.div_ceil(chunk);
     let kk = d.kernel_size;
-    parallel::map_tasks(n_tasks, |t| {
+    let row_of = |ck: u64, dx: i32| (ck as i64 + ((dx as i64) << AXIS_BITS)) as u64;
+    let x_deltas: Vec<(i32, u32)> = (d.min..=d.max).filter_map(|dx| Some((dx, d.lookup(dx)?))).collect();
+    parallel::map_tasks(n_cols.div_ceil(chunk), |t| {
         let cols = t * chunk..((t + 1) * chunk).min(n_cols);
-        let first = output.col_start[cols.start] as usize;
-        let last = output.col_start[cols.end] as usize;
-        let mut block = RowBlock { row_len: Vec::with_capacity(last - first), entries: Vec::with_capacity((last - first) * 8) };
-        let mut neighbours: Vec<NeighbourColumn> = Vec::with_capacity((kk * kk) as usize);
-        // One merge pointer per x delta into the input columns: the lower bound of the window
-        // only grows as the output column key grows, so each pointer moves forward only.
-        let row_of = |ck: u64, dx: i32| (ck as i64 + ((dx as i64) << AXIS_BITS)) as u64;
+        let n_pairs_guess = (output.col_start[cols.end] - output.col_start[cols.start]) as usize * 2;
+        let mut lists: OffsetLists = (0..n_offsets).map(|_| Vec::with_capacity(n_pairs_guess / n_offsets + 16)).collect();
         let first_ck = output.col_keys[cols.start];
-        let mut ptr: Vec<usize> = (0..d.index.len())
-            .map(|jx| {
-                let lo_key = (row_of(first_ck, d.min + jx as i32 * d.step) as i64 + d.min as i64) as u64;
+        let mut ptr: Vec<usize> = x_deltas
+            .iter()
+            .map(|&(dx, _)| {
+                let lo_key = (row_of(first_ck, dx) as i64 + d.min as i64) as u64;
                 input.col_keys.partition_point(|&k| k < lo_key)
             })
             .collect();
         for c in cols {
             let ck = output.col_keys[c];
-            neighbours.clear();
-            for (jx, &ix) in d.index.iter().enumerate() {
-                let dx = d.min + jx as i32 * d.step;
+            let o_lo = output.col_start[c] as usize;
+            let out_z = &output.z[o_lo..output.col_start[c + 1] as usize];
+            for (&(dx, ix), ptr) in x_deltas.iter().zip(ptr.iter_mut()) {
                 // Column keys hold (b, x + 2^17, y + 2^17); the reach check keeps x + dx and
                 // y + dy inside their fields, so adding never carries into the next field.
                 let row = row_of(ck, dx);
                 let lo_key = (row as i64 + d.min as i64) as u64;
-                let hi_key = (row as i64 + d.max() as i64) as u64;
-                let mut ci = ptr[jx];
+                let hi_key = (row as i64 + d.max as i64) as u64;
+                let mut ci = *ptr;
                 while ci < input.col_keys.len() && input.col_keys[ci] < lo_key {
                     ci += 1;
                 }
-                ptr[jx] = ci;
+                *ptr = ci;
                 while ci < input.col_keys.len() && input.col_keys[ci] <= hi_key {
-                    let dy = (input.col_keys[ci] as i64 - row as i64) as i32;
-                    if let Some(iy) = d.lookup(dy) {
-                        neighbours.push(NeighbourColumn {
-                            base_k: (ix * kk + iy) * kk,
-                            cursor: input.col_start[ci] as usize,
-                            end: input.col_start[ci + 1] as usize,
-                        });
+                    if let Some(iy) = d.lookup((input.col_keys[ci] as i64 - row as i64) as i32) {
+                        let i_lo = input.col_start[ci] as usize;
+                        let in_z = &input.z[i_lo..input.col_start[ci + 1] as usize];
+                        let lists = &mut lists[((ix * kk + iy) * kk) as usize..][..kk as usize];
+                        merge_column(out_z, o_lo, in_z, i_lo, d, lists);
                     }
                     ci += 1;
                 }
             }
-            for j in output.col_start[c] as usize..output.col_start[c + 1] as usize {
-                let z = output.z(j);
-                let (z_lo, z_hi) = (z + d.min, z + d.max());
-                let before = block.entries.len();
-                for nb in neighbours.iter_mut() {
-                    while nb.cursor < nb.end && input.z(nb.cursor) < z_lo {
-                        nb.cursor += 1;
-                    }
-                    let mut q = nb.cursor;
-                    while q < nb.end {
-                        let zi = input.z(q);
-                        if zi > z_hi {
-                            break;
-                        }
-                        if let Some(iz) = d.lookup(zi - z) {
-                            block.entries.push(((nb.base_k + iz) as u64) << 32 | q as u64);
-                        }
-                        q += 1;
-                    }
-                }
-                block.row_len.push((block.entries.len() - before) as u32);
+        }
+        lists
+    })
+}
+
+/// Pairs of one output column (z values `out_z` from sorted position `o_lo`) with one input
+/// column, pushed to `lists[iz]`.
+#[inline]
+fn merge_column(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
+    let mut lo = 0;
+    for (a, &z) in out_z.iter().enumerate() {
+        while lo < in_z.len() && in_z[lo] < z + d.min {
+            lo += 1;
+        }
+        let s = ((o_lo + a) as u64) << 32;
+        for (q, &zi) in in_z.iter().enumerate().skip(lo) {
+            if zi > z + d.max {
+                break;
+            }
+            if let Some(iz) = d.lookup(zi - z) {
+                lists[iz as usize].push(s | (i_lo + q) as u64);
             }
         }
-        block
-    })
+    }
 }
 
 type Grouped = (Vec<i32>, Vec<i32>, Vec<i64>);
 
-/// Counting sort of the per-output pairs by offset, visiting outputs in the caller's row order.
-fn group_by_offset(blocks: &[RowBlock], in_perm: &[u32], out_perm: &[u32], n_offsets: usize) -> Result<Grouped> {
-    let total: usize = blocks.iter().map(|b| b.entries.len()).sum();
+/// Concatenates the tasks' lists per offset into the caller's rows. With the output rows
+/// already sorted, a list in sorted-output order is in caller order; otherwise each offset's
+/// pairs are radix-sorted by caller output row (distinct within one offset). Offsets are split
+/// into tasks of about equal pair counts, each writing its own disjoint piece of the result.
+fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize) -> Result<Grouped> {
+    let len_of = |k: usize| lists.iter().map(|l| l[k].len()).sum::<usize>();
+    let mut offset_ptr = vec![0i64; n_offsets + 1];
+    for k in 0..n_offsets {
+        offset_ptr[k + 1] = offset_ptr[k] + len_of(k) as i64;
+    }
+    let total = offset_ptr[n_offsets] as usize;
     if total > i32::MAX as usize {
         return Err(Error::TooLarge(format!("the kernel map has {total} pairs, more than the int32 index limit")));
     }
-    // Where each output's pairs are, in sorted-output order: (block, start within the block, len).
-    let n_out = out_perm.len();
-    let mut row_loc: Vec<(u32, u32, u32)> = Vec::with_capacity(n_out);
-    for (bi, b) in blocks.iter().enumerate() {
-        let mut local = 0u32;
-        for &len in &b.row_len {
-            row_loc.push((bi as u32, local, len));
-            local += len;
-        }
-    }
-    let rows_of = |s: usize| -> &[u64] {
-        let (b, lo, len) = row_loc[s];
-        &blocks[b as usize].entries[lo as usize..(lo + len) as usize]
-    };
-    // Sorted position of each caller output row.
-    let mut sorted_pos = vec![0u32; n_out];
-    for (s, &o) in out_perm.iter().enumerate() {
-        sorted_pos[o as usize] = s as u32;
-    }
-
-    // Split the caller's outputs into tasks; count each task's pairs per offset.
-    let chunk = parallel::chunk_len(n_out, 4096);
-    let n_tasks = n_out.div_ceil(chunk).max(1);
-    let counts: Vec<Vec<u32>> = parallel::map_tasks(n_tasks, |t| {
-        let mut c = vec![0u32; n_offsets];
-        for o in t * chunk..((t + 1) * chunk).min(n_out) {
-            for &e in rows_of(sorted_pos[o] as usize) {
-                c[(e >> 32) as usize] += 1;
-            }
-        }
-        c
-    });
-    let mut offset_ptr = vec![0i64; n_offsets + 1];
-    for k in 0..n_offsets {
-        offset_ptr[k + 1] = offset_ptr[k] + counts.iter().map(|c| c[k] as i64).sum::<i64>();
-    }
-
-    // Carve the outputs into one disjoint piece per (task, offset) and fill them in parallel.
+    let n_tasks = (parallel::num_threads() * 4).min(n_offsets);
+    // Task t takes the offsets whose pairs start in [t * total / n_tasks, (t + 1) * total / n_tasks).
+    let mut bounds: Vec<usize> = (0..n_tasks).map(|t| offset_ptr.partition_point(|&p| (p as usize) < t * total / n_tasks)).collect();
+    bounds.push(n_offsets);
+    bounds.dedup();
     let mut in_idx = vec![0i32; total];
     let mut out_idx = vec![0i32; total];
-    let mut pieces: Vec<Vec<(&mut [i32], &mut [i32])>> = (0..n_tasks).map(|_| Vec::with_capacity(n_offsets)).collect();
-    {
-        let (mut rest_in, mut rest_out) = (&mut in_idx[..], &mut out_idx[..]);
-        for k in 0..n_offsets {
-            for (t, c) in counts.iter().enumerate() {
-                let (a, r_in) = std::mem::take(&mut rest_in).split_at_mut(c[k] as usize);
-                let (b, r_out) = std::mem::take(&mut rest_out).split_at_mut(c[k] as usize);
-                pieces[t].push((a, b));
-                rest_in = r_in;
-                rest_out = r_out;
+    let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
+    let pieces: Vec<_> = split_lengths(&mut in_idx, &lens).into_iter().zip(split_lengths(&mut out_idx, &lens)).collect();
+    let o_bits = 64 - (output.col_start.last().map_or(0, |&n| n as u64)).leading_zeros();
+    parallel::for_each_owned(pieces, |t, (ins, outs)| {
+        let mut words = Vec::new();
+        let mut scratch = Vec::new();
+        let mut at = 0;
+        for k in bounds[t]..bounds[t + 1] {
+            let pairs = lists.iter().flat_map(|l| l[k].iter());
+            let n = len_of(k);
+            let (ins, outs) = (&mut ins[at..at + n], &mut outs[at..at + n]);
+            at += n;
+            if output.perm.is_none() {
+                for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(pairs) {
+                    *i = input.row((w & 0xFFFF_FFFF) as usize);
+                    *o = (w >> 32) as i32;
+                }
+                continue;
             }
-        }
-    }
-    parallel::for_each_owned(pieces, |t, mut mine| {
-        let mut fill = vec![0usize; n_offsets];
-        for o in t * chunk..((t + 1) * chunk).min(n_out) {
-            for &e in rows_of(sorted_pos[o] as usize) {
-                let k = (e >> 32) as usize;
-                let q = (e & 0xFFFF_FFFF) as usize;
-                let (ins, outs) = &mut mine[k];
-                ins[fill[k]] = in_perm[q] as i32;
-                outs[fill[k]] = o as i32;
-                fill[k] += 1;
+            words.clear();
+            words.extend(pairs.map(|&w| (output.row((w >> 32) as usize) as u64) << 32 | input.row((w & 0xFFFF_FFFF) as usize) as u64));
+            sort_by_high_bits(&mut words, &mut scratch, o_bits);
+            for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(&words) {
+                *i = w as u32 as i32;
+                *o = (w >> 32) as i32;
             }
         }
     });
     Ok((in_idx, out_idx, offset_ptr))
+}
+
+/// Sorts words by their bits `32..32 + bits` (LSD radix with digits of <= 10 bits; the high
+/// halves are distinct, so stability does not matter and small inputs use a comparison sort).
+fn sort_by_high_bits(words: &mut Vec<u64>, scratch: &mut Vec<u64>, bits: u32) {
+    if words.len() < 256 {
+        words.sort_unstable();
+        return;
+    }
+    scratch.clear();
+    scratch.resize(words.len(), 0);
+    let width = bits.div_ceil(bits.div_ceil(10).max(1)).max(1);
+    let mask = (1u64 << width) - 1;
+    let mut shift = 32;
+    while shift < 32 + bits {
+        let mut count = [0u32; 1 << 10];
+        words.iter().for_each(|&w| count[((w >> shift) & mask) as usize & 1023] += 1);
+        let mut sum = 0;
+        for c in count.iter_mut().take(1 << width) {
+            (*c, sum) = (sum, sum + *c);
+        }
+        for &w in words.iter() {
+            let b = ((w >> shift) & mask) as usize & 1023;
+            scratch[count[b] as usize] = w;
+            count[b] += 1;
+        }
+        std::mem::swap(words, scratch);
+        shift += width;
+    }
 }
 
 #[cfg(test)]

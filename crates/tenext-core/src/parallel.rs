@@ -138,6 +138,14 @@ pub(crate) fn chunk_len(n: usize, min_chunk: usize) -> usize {
     n.div_ceil(tasks.max(1)).max(min_chunk).max(1)
 }
 
+/// Splits `0..n` into at most one range per thread (none shorter than `min_len` unless `n` is),
+/// for passes whose tasks need per-task state (radix histograms) and cost the same per item.
+/// The split depends on the thread count; callers make their results independent of it.
+pub(crate) fn task_ranges(n: usize, min_len: usize) -> Vec<std::ops::Range<usize>> {
+    let tasks = num_threads().min(n / min_len.max(1)).max(1);
+    (0..tasks).map(|t| t * n / tasks..(t + 1) * n / tasks).collect()
+}
+
 /// `items.iter().map(f).collect()`, in parallel for large inputs.
 pub(crate) fn map_chunks<T, U, F>(items: &[T], f: F) -> Vec<U>
 where

@@ -1,9 +1,285 @@
-//! Stable argsort of 64-bit keys by least-significant-digit radix sort over only the bits in which
-//! the keys differ. Voxel keys of one scan span a few thousand values per axis, so two to four
-//! 11-bit passes replace a comparison sort.
+//! Stable parallel radix sorting of coordinate keys.
+//!
+//! A scan's voxel keys span a few thousand values per axis, so the 64-bit keys of `key.rs` are
+//! first re-packed into a dense bit-field key ([`DenseLayout`]: each field minus its minimum, in
+//! just enough bits), which keeps their order and shrinks a LiDAR scan's 48 significant bits to
+//! about 30. Dense key and element index then fit one word (`dense << idx_bits | index`), and a
+//! least-significant-digit radix sort of the key bits (two or three passes of <= 11 bits) sorts
+//! keys and carries the permutation at once. Because the layout is bit fields, the original key
+//! decodes from a sorted word with shifts: no gather of the input keys is needed.
+//!
+//! Passes run on one task per thread: a histogram per task, then each task scatters its piece
+//! of the input to positions fixed by the histograms. Positions do not depend on the split (the
+//! sort is stable and every element's place is unique), so results are identical at any thread
+//! count. Tasks write disjoint but interleaved positions, which safe Rust expresses as `Relaxed`
+//! stores into a shared `[AtomicU64]` (plain `mov`s on x86-64; the pool's join orders them).
 
-const DIGIT_BITS: u32 = 11;
-const BUCKETS: usize = 1 << DIGIT_BITS;
+use crate::key::{AXIS_BITS, BATCH_BITS};
+use crate::parallel;
+use std::ops::Range;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+
+const MAX_DIGIT_BITS: u32 = 11;
+const BUCKETS: usize = 1 << MAX_DIGIT_BITS;
+/// Elements per task below which a pass is not split.
+const MIN_TASK: usize = 1 << 14;
+/// Bucket counts of one digit over one task's elements.
+pub(crate) type Hist = Box<[u32; BUCKETS]>;
+
+/// Where the b, x, y, z fields sit in a `key.rs` key.
+const FIELD_SHIFT: [u32; 4] = [3 * AXIS_BITS, 2 * AXIS_BITS, AXIS_BITS, 0];
+const FIELD_MASK: [u64; 4] = [(1 << BATCH_BITS) - 1, (1 << AXIS_BITS) - 1, (1 << AXIS_BITS) - 1, (1 << AXIS_BITS) - 1];
+
+/// Smallest and largest value of each (biased) key field.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FieldRange {
+    pub min: [u64; 4],
+    pub max: [u64; 4],
+}
+
+impl FieldRange {
+    pub const EMPTY: FieldRange = FieldRange { min: [u64::MAX; 4], max: [0; 4] };
+
+    #[inline]
+    pub fn add_key(&mut self, k: u64) {
+        for f in 0..4 {
+            let v = (k >> FIELD_SHIFT[f]) & FIELD_MASK[f];
+            self.min[f] = self.min[f].min(v);
+            self.max[f] = self.max[f].max(v);
+        }
+    }
+    pub fn merge(self, o: FieldRange) -> FieldRange {
+        FieldRange { min: std::array::from_fn(|f| self.min[f].min(o.min[f])), max: std::array::from_fn(|f| self.max[f].max(o.max[f])) }
+    }
+    /// The range of `keys` (non-empty), in parallel.
+    pub fn of_keys(keys: &[u64]) -> FieldRange {
+        let ranges = parallel::task_ranges(keys.len(), MIN_TASK);
+        let parts = parallel::map_tasks(ranges.len(), |t| {
+            let mut r = FieldRange::EMPTY;
+            keys[ranges[t].clone()].iter().for_each(|&k| r.add_key(k));
+            r
+        });
+        parts.into_iter().fold(FieldRange::EMPTY, FieldRange::merge)
+    }
+}
+
+/// The order-preserving bit-field re-packing of keys within a [`FieldRange`]. (Its methods index
+/// four parallel per-field arrays, clearer as `for f in 0..4` than as zips.)
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct DenseLayout {
+    min: [u64; 4],
+    shift: [u32; 4],
+    mask: [u64; 4],
+    /// `min` as coordinates, and `1 << shift` (multiplying beats a shift by a variable amount).
+    coord_min: [i64; 4],
+    mul: [u64; 4],
+    /// Bits of the dense key.
+    pub bits: u32,
+}
+
+#[allow(clippy::needless_range_loop)]
+impl DenseLayout {
+    pub fn new(r: &FieldRange) -> Self {
+        let width: [u32; 4] = std::array::from_fn(|f| 64 - (r.max[f] - r.min[f]).leading_zeros());
+        let mut shift = [0u32; 4];
+        let mut bits = 0;
+        for f in (0..4).rev() {
+            shift[f] = bits;
+            bits += width[f];
+        }
+        let mask = std::array::from_fn(|f| if width[f] == 0 { 0 } else { u64::MAX >> (64 - width[f]) });
+        let coord_min = std::array::from_fn(|f| r.min[f] as i64 - if f == 0 { 0 } else { 1 << (AXIS_BITS - 1) });
+        DenseLayout { min: r.min, shift, mask, coord_min, mul: shift.map(|s| 1u64 << s), bits }
+    }
+    /// Dense key of a coordinate `[b, x, y, z]` inside the range (same as `dense(pack(c))`).
+    #[inline]
+    pub fn dense_of(&self, c: [i32; 4]) -> u64 {
+        let mut d = 0u64;
+        for f in 0..4 {
+            d = d.wrapping_add(((c[f] as i64 - self.coord_min[f]) as u64).wrapping_mul(self.mul[f]));
+        }
+        d
+    }
+    /// The coordinate `[b, x, y, z]` of a dense key.
+    #[inline]
+    pub fn coords_of(&self, dense: u64) -> [i32; 4] {
+        std::array::from_fn(|f| (((dense >> self.shift[f]) & self.mask[f]) as i64 + self.coord_min[f]) as i32)
+    }
+    /// Dense key of `key` (which must lie in the range).
+    #[inline]
+    pub fn dense(&self, key: u64) -> u64 {
+        let mut d = 0;
+        for f in 0..4 {
+            d |= (((key >> FIELD_SHIFT[f]) & FIELD_MASK[f]) - self.min[f]) << self.shift[f];
+        }
+        d
+    }
+    /// The `key.rs` key of a dense key.
+    #[inline]
+    pub fn key(&self, dense: u64) -> u64 {
+        let mut k = 0;
+        for f in 0..4 {
+            k |= (((dense >> self.shift[f]) & self.mask[f]) + self.min[f]) << FIELD_SHIFT[f];
+        }
+        k
+    }
+}
+
+/// A word layout: dense key in the high bits, element index in the low `idx_bits`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WordPlan {
+    pub idx_bits: u32,
+    key_bits: u32,
+    passes: u32,
+    width: u32,
+}
+
+impl WordPlan {
+    /// The plan for `n` elements and `key_bits`-bit keys, or `None` if they do not fit a word.
+    pub fn new(n: usize, key_bits: u32) -> Option<Self> {
+        let idx_bits = 64 - (n.max(1) as u64 - 1).leading_zeros();
+        if idx_bits + key_bits > 64 {
+            return None;
+        }
+        let passes = key_bits.div_ceil(MAX_DIGIT_BITS);
+        let width = if passes == 0 { 0 } else { key_bits.div_ceil(passes) };
+        Some(WordPlan { idx_bits, key_bits, passes, width })
+    }
+    #[inline]
+    pub fn word(&self, dense: u64, i: usize) -> u64 {
+        (dense << self.idx_bits) | i as u64
+    }
+    #[inline]
+    pub fn index(&self, w: u64) -> usize {
+        (w & !(u64::MAX << self.idx_bits)) as usize
+    }
+    #[inline]
+    pub fn dense(&self, w: u64) -> u64 {
+        w >> self.idx_bits // idx_bits <= 32: at most u32::MAX elements
+    }
+    /// `(shift, mask)` of radix digit `p` (`p < passes`).
+    #[inline]
+    pub fn digit(&self, p: u32) -> (u32, u64) {
+        let lo = p * self.width;
+        let w = self.width.min(self.key_bits - lo);
+        (self.idx_bits + lo, (1u64 << w) - 1)
+    }
+    /// Bucket of word `w` in digit `(shift, mask)`.
+    #[inline]
+    pub fn bucket(w: u64, (shift, mask): (u32, u64)) -> usize {
+        ((w >> shift) & mask) as usize & (BUCKETS - 1)
+    }
+}
+
+/// An empty histogram.
+pub(crate) fn new_hist() -> Hist {
+    Box::new([0; BUCKETS])
+}
+
+/// A zeroed buffer of `n` words.
+pub(crate) fn word_buffer(n: usize) -> Vec<AtomicU64> {
+    (0..n).map(|_| AtomicU64::new(0)).collect()
+}
+
+/// Radix-sorts `words` (built with `plan`) by key, stably, using `scratch` (same length), one
+/// task per range of `ranges` (from [`sort_ranges`], passed in so that a concurrent
+/// `set_num_threads` cannot change the split between counting and scattering). `first_hist` are
+/// the per-task histograms of digit 0 over `ranges` when the caller counted them while building
+/// the words. Returns `(sorted, spare)`.
+pub(crate) fn sort_words(
+    mut words: Vec<AtomicU64>,
+    mut scratch: Vec<AtomicU64>,
+    plan: &WordPlan,
+    ranges: &[Range<usize>],
+    mut first_hist: Option<Vec<Hist>>,
+) -> (Vec<AtomicU64>, Vec<AtomicU64>) {
+    for p in 0..plan.passes {
+        let digit = plan.digit(p);
+        let hists = first_hist.take().unwrap_or_else(|| {
+            parallel::map_tasks(ranges.len(), |t| {
+                let mut h: Hist = new_hist();
+                words[ranges[t].clone()].iter().for_each(|w| h[WordPlan::bucket(w.load(Relaxed), digit)] += 1);
+                h
+            })
+        });
+        let mut starts = hists.clone();
+        let mut sum = 0u32;
+        for b in 0..=digit.1 as usize {
+            for (s, h) in starts.iter_mut().zip(&hists) {
+                s[b] = sum;
+                sum += h[b];
+            }
+        }
+        let (src, dst) = (&words, &scratch);
+        parallel::for_each_owned(starts, |t, mut off| {
+            for w in &src[ranges[t].clone()] {
+                let w = w.load(Relaxed);
+                let b = WordPlan::bucket(w, digit);
+                dst[off[b] as usize].store(w, Relaxed);
+                off[b] += 1;
+            }
+        });
+        std::mem::swap(&mut words, &mut scratch);
+    }
+    (words, scratch)
+}
+
+/// The task split of [`sort_words`] (callers that count the first histogram use it too).
+pub(crate) fn sort_ranges(n: usize) -> Vec<Range<usize>> {
+    parallel::task_ranges(n, MIN_TASK)
+}
+
+/// Runs of equal keys in sorted words, split into one piece per task at run boundaries.
+pub(crate) struct Runs {
+    /// Sorted positions of each task; every piece starts a run.
+    pub pieces: Vec<Range<usize>>,
+    /// Number of runs (distinct keys) in each piece.
+    pub counts: Vec<usize>,
+}
+
+impl Runs {
+    pub fn new(sorted: &[AtomicU64], plan: &WordPlan) -> Runs {
+        let n = sorted.len();
+        let key = |j: usize| plan.dense(sorted[j].load(Relaxed));
+        let mut cuts: Vec<usize> = sort_ranges(n).iter().map(|r| r.start).collect();
+        for c in cuts.iter_mut().skip(1) {
+            while *c < n && key(*c) == key(*c - 1) {
+                *c += 1;
+            }
+        }
+        cuts.push(n);
+        let pieces: Vec<Range<usize>> = cuts.windows(2).map(|w| w[0]..w[1]).collect();
+        let counts = parallel::map_tasks(pieces.len(), |t| {
+            let r = pieces[t].clone();
+            if r.is_empty() {
+                return 0;
+            }
+            let mut prev = key(r.start);
+            let mut runs = 1;
+            for w in &sorted[r.start + 1..r.end] {
+                let d = plan.dense(w.load(Relaxed));
+                runs += (d != prev) as usize;
+                prev = d;
+            }
+            runs
+        });
+        Runs { pieces, counts }
+    }
+    pub fn total(&self) -> usize {
+        self.counts.iter().sum()
+    }
+}
+
+/// Splits `out` into consecutive pieces of the given lengths.
+pub(crate) fn split_lengths<'a, T>(mut out: &'a mut [T], lens: &[usize]) -> Vec<&'a mut [T]> {
+    lens.iter()
+        .map(|&l| {
+            let (a, b) = std::mem::take(&mut out).split_at_mut(l);
+            out = b;
+            a
+        })
+        .collect()
+}
 
 /// Keys in ascending order together with the permutation that sorts them
 /// (`sorted[j] == keys[perm[j]]`, ties in input order).
@@ -12,103 +288,125 @@ pub(crate) struct Sorted {
     pub perm: Vec<u32>,
 }
 
+/// The words of `keys`, their plan and layout, and the first digit's histograms; `None` when
+/// key and index do not fit one word.
+type Words = (Vec<AtomicU64>, WordPlan, DenseLayout, Vec<Range<usize>>, Vec<Hist>);
+
+fn build_words(keys: &[u64]) -> Option<Words> {
+    let layout = DenseLayout::new(&FieldRange::of_keys(keys));
+    let plan = WordPlan::new(keys.len(), layout.bits)?;
+    let words = word_buffer(keys.len());
+    let ranges = sort_ranges(keys.len());
+    let digit = plan.digit(0);
+    let hist = parallel::map_tasks(ranges.len(), |t| {
+        let mut h: Hist = new_hist();
+        for i in ranges[t].clone() {
+            let w = plan.word(layout.dense(keys[i]), i);
+            words[i].store(w, Relaxed);
+            h[WordPlan::bucket(w, digit)] += 1;
+        }
+        h
+    });
+    Some((words, plan, layout, ranges, hist))
+}
+
 /// Sorts coordinate keys (at most `u32::MAX` of them), stable.
-///
-/// Keys are first re-packed densely (`((b - b0) * nx + (x - x0)) * ny ...` over the ranges that
-/// actually occur), which keeps their order but shrinks a LiDAR scan's 48 significant bits to
-/// about 30, so that the key and the element index fit one word and three radix passes suffice.
 pub(crate) fn argsort(keys: &[u64]) -> Sorted {
     let n = keys.len();
     debug_assert!(n <= u32::MAX as usize);
-    if n < 64 {
+    let Some((words, plan, layout, ranges, hist)) = build_words(keys).filter(|_| n >= 64) else {
         return comparison_argsort(keys);
-    }
-    let dense = DenseKeys::new(keys);
-    let idx_bits = 64 - ((n - 1) as u64).leading_zeros();
-    let key_bits = match dense.total_bits() {
-        Some(b) if b + idx_bits <= 64 => b,
-        _ => return comparison_argsort(keys),
     };
-    // One word per element: the dense key above, the element index below. Sorting only the key
-    // bits with a stable sort keeps equal keys in index order.
-    let mut words: Vec<u64> = keys.iter().enumerate().map(|(i, &k)| (dense.apply(k) << idx_bits) | i as u64).collect();
-    let mut scratch = vec![0u64; n];
-    let mut shift = idx_bits;
-    let end = idx_bits + key_bits;
-    while shift < end {
-        radix_pass(&words, &mut scratch, shift);
-        std::mem::swap(&mut words, &mut scratch);
-        shift += DIGIT_BITS;
-    }
-    let idx_mask = if idx_bits == 0 { 0 } else { (1u64 << idx_bits) - 1 };
-    let perm: Vec<u32> = words.iter().map(|&w| (w & idx_mask) as u32).collect();
-    let keys_sorted = perm.iter().map(|&i| keys[i as usize]).collect();
-    Sorted { keys: keys_sorted, perm }
-}
-
-/// The order-preserving dense re-packing of coordinate keys (fields as in `key.rs`).
-struct DenseKeys {
-    shift: [u32; 4],
-    mask: [u64; 4],
-    min: [u64; 4],
-    extent: [u64; 4],
-}
-
-impl DenseKeys {
-    fn new(keys: &[u64]) -> Self {
-        use crate::key::{AXIS_BITS, BATCH_BITS};
-        let shift = [3 * AXIS_BITS, 2 * AXIS_BITS, AXIS_BITS, 0];
-        let mask = [(1u64 << BATCH_BITS) - 1, (1 << AXIS_BITS) - 1, (1 << AXIS_BITS) - 1, (1 << AXIS_BITS) - 1];
-        let mut min = [u64::MAX; 4];
-        let mut max = [0u64; 4];
-        for &k in keys {
-            for f in 0..4 {
-                let v = (k >> shift[f]) & mask[f];
-                min[f] = min[f].min(v);
-                max[f] = max[f].max(v);
-            }
+    let (sorted, _) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
+    let mut out = Sorted { keys: vec![0; n], perm: vec![0; n] };
+    let chunk = parallel::chunk_len(n, MIN_TASK);
+    let pieces: Vec<_> = out.keys.chunks_mut(chunk).zip(out.perm.chunks_mut(chunk)).collect();
+    parallel::for_each_owned(pieces, |t, (k, p)| {
+        for ((k, p), w) in k.iter_mut().zip(p.iter_mut()).zip(&sorted[t * chunk..]) {
+            let w = w.load(Relaxed);
+            *k = layout.key(plan.dense(w));
+            *p = plan.index(w) as u32;
         }
-        let extent = std::array::from_fn(|f| max[f] - min[f] + 1);
-        DenseKeys { shift, mask, min, extent }
-    }
-    /// Bits of the largest dense key, or `None` if the product overflows.
-    fn total_bits(&self) -> Option<u32> {
-        let total = self.extent.iter().try_fold(1u64, |acc, &e| acc.checked_mul(e))?;
-        Some(64 - (total - 1).leading_zeros())
-    }
-    #[inline]
-    fn apply(&self, k: u64) -> u64 {
-        let mut d = 0u64;
-        for f in 0..4 {
-            d = d * self.extent[f] + (((k >> self.shift[f]) & self.mask[f]) - self.min[f]);
-        }
-        d
-    }
-}
-
-fn radix_pass(src: &[u64], dst: &mut [u64], shift: u32) {
-    let mut counts = [0usize; BUCKETS];
-    let mask = (BUCKETS - 1) as u64;
-    for &w in src {
-        counts[((w >> shift) & mask) as usize] += 1;
-    }
-    let mut sum = 0;
-    for c in counts.iter_mut() {
-        let here = *c;
-        *c = sum;
-        sum += here;
-    }
-    for &w in src {
-        let b = ((w >> shift) & mask) as usize;
-        dst[counts[b]] = w;
-        counts[b] += 1;
-    }
+    });
+    out
 }
 
 fn comparison_argsort(keys: &[u64]) -> Sorted {
     let mut pairs: Vec<(u64, u32)> = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
     pairs.sort_unstable();
     Sorted { keys: pairs.iter().map(|p| p.0).collect(), perm: pairs.iter().map(|p| p.1).collect() }
+}
+
+/// Unique keys in ascending order, the row of each input key among them, and how often each
+/// occurs.
+pub(crate) struct Unique {
+    pub keys: Vec<u64>,
+    pub inverse: Vec<i64>,
+    pub counts: Vec<u32>,
+}
+
+/// Sorts and de-duplicates `keys`.
+pub(crate) fn unique(keys: &[u64]) -> Unique {
+    let n = keys.len();
+    let Some((words, plan, layout, ranges, hist)) = build_words(keys).filter(|_| n >= 64) else {
+        return unique_of_sorted(&comparison_argsort(keys));
+    };
+    let (sorted, spare) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
+    let (keys, counts, inverse) = unique_sorted(&sorted, &plan, spare, |d| layout.key(d));
+    Unique { keys, inverse, counts }
+}
+
+/// The distinct keys of sorted words (`make(dense key)` for each), how many words have each, and
+/// for every element index the row of its key, written into `inverse` (one slot per index;
+/// slots of indices that do not occur keep their value). In parallel, one piece per task.
+pub(crate) fn unique_sorted<K, F>(sorted: &[AtomicU64], plan: &WordPlan, inverse: Vec<AtomicU64>, make: F) -> (Vec<K>, Vec<u32>, Vec<i64>)
+where
+    K: Copy + Default + Send,
+    F: Fn(u64) -> K + Sync,
+{
+    let runs = Runs::new(sorted, plan);
+    let m = runs.total();
+    let (mut ukeys, mut counts) = (vec![K::default(); m], vec![0u32; m]);
+    let first: Vec<usize> = runs.counts.iter().scan(0, |s, &c| Some(std::mem::replace(s, *s + c))).collect();
+    let pieces: Vec<_> = split_lengths(&mut ukeys, &runs.counts).into_iter().zip(split_lengths(&mut counts, &runs.counts)).collect();
+    let inv = &inverse;
+    parallel::for_each_owned(pieces, |t, (uk, cn)| {
+        let r = runs.pieces[t].clone();
+        if r.is_empty() {
+            return;
+        }
+        let mut prev = plan.dense(sorted[r.start].load(Relaxed));
+        let mut v = 0usize; // run index within the piece
+        uk[0] = make(prev);
+        let mut row = first[t] as u64;
+        for w in &sorted[r] {
+            let w = w.load(Relaxed);
+            let d = plan.dense(w);
+            if d != prev {
+                v += 1;
+                row += 1;
+                uk[v] = make(d);
+                prev = d;
+            }
+            cn[v] += 1;
+            inv[plan.index(w)].store(row, Relaxed);
+        }
+    });
+    // Same size and alignment: the collect reuses the allocation.
+    (ukeys, counts, inverse.into_iter().map(|a| a.into_inner() as i64).collect())
+}
+
+fn unique_of_sorted(sorted: &Sorted) -> Unique {
+    let mut out = Unique { keys: Vec::new(), inverse: vec![0; sorted.keys.len()], counts: Vec::new() };
+    for (&key, &j) in sorted.keys.iter().zip(&sorted.perm) {
+        if out.keys.last() != Some(&key) {
+            out.keys.push(key);
+            out.counts.push(0);
+        }
+        *out.counts.last_mut().expect("pushed above") += 1;
+        out.inverse[j as usize] = (out.keys.len() - 1) as i64;
+    }
+    out
 }
 
 #[cfg(test)]
@@ -122,6 +420,9 @@ mod tests {
         expect.sort();
         assert_eq!(s.perm, expect.iter().map(|e| e.1).collect::<Vec<_>>());
         assert_eq!(s.keys, expect.iter().map(|e| e.0).collect::<Vec<_>>());
+        let u = unique(keys);
+        let b = unique_of_sorted(&comparison_argsort(keys));
+        assert_eq!((u.keys, u.inverse, u.counts), (b.keys, b.inverse, b.counts));
     }
 
     #[test]
@@ -131,6 +432,19 @@ mod tests {
         check(&big);
     }
 
+    #[test]
+    fn large_sorts_match_at_any_thread_count() {
+        let mut rng = crate::test_utils::Lcg::new(9);
+        let key = |rng: &mut crate::test_utils::Lcg| crate::key::pack_unchecked([(rng.next() % 3) as i32, (rng.next() % 3000) as i32 - 1500, (rng.next() % 3000) as i32, (rng.next() % 60) as i32 - 30]);
+        let keys: Vec<u64> = (0..200_000).map(|_| key(&mut rng)).collect();
+        for t in [1, 2, 3] {
+            crate::set_num_threads(t);
+            check(&keys);
+            check(&keys[..70_001]);
+        }
+        crate::set_num_threads(2);
+    }
+
     proptest! {
         #[test]
         fn argsort_is_a_stable_sort(keys in prop::collection::vec(0u64..5000, 0..3000), base in 0u64..(1 << 40)) {
@@ -138,27 +452,4 @@ mod tests {
             check(&keys);
         }
     }
-}
-
-/// Unique keys in ascending order, the row of each input key among them, and how often each
-/// occurs.
-pub(crate) struct Unique {
-    pub keys: Vec<u64>,
-    pub inverse: Vec<u32>,
-    pub counts: Vec<u32>,
-}
-
-/// Sorts and de-duplicates `keys`.
-pub(crate) fn unique(keys: &[u64]) -> Unique {
-    let sorted = argsort(keys);
-    let mut out = Unique { keys: Vec::new(), inverse: vec![0; keys.len()], counts: Vec::new() };
-    for (&key, &j) in sorted.keys.iter().zip(&sorted.perm) {
-        if out.keys.last() != Some(&key) {
-            out.keys.push(key);
-            out.counts.push(0);
-        }
-        *out.counts.last_mut().expect("pushed above") += 1;
-        out.inverse[j as usize] = (out.keys.len() - 1) as u32;
-    }
-    out
 }

@@ -8,7 +8,8 @@
 use crate::error::{Error, Result};
 use crate::key::{pack_unchecked, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 use crate::parallel;
-use crate::sort::unique;
+use crate::sort::{new_hist, sort_ranges, sort_words, unique, unique_sorted, word_buffer, DenseLayout, FieldRange, WordPlan};
+use std::sync::atomic::Ordering::Relaxed;
 
 /// A point coordinate type (`f32` or `f64`); both are widened to `f64` before dividing.
 pub trait Scalar: Copy + Send + Sync {
@@ -98,6 +99,107 @@ pub fn voxelize_with_params<T: Scalar>(
         }
     }
 
+    if let Some((layout, plan)) = fast_layout(points, voxel_size, batch) {
+        return Ok(voxelize_fast(points, voxel_size, batch, &layout, &plan));
+    }
+    voxelize_checked(points, voxel_size, batch, params)
+}
+
+/// The layout of the fast path, or `None` when some point is not finite, some voxel or batch
+/// index is out of range, or keys do not fit a word (the checked path then reports errors).
+///
+/// One cheap pass takes each axis' min and max; as `floor(p / v)` is monotone in `p` (division
+/// is correctly rounded), the voxel range is that of the extreme points, so every point is
+/// known to be in range before any is quantised, and the key layout is known in advance.
+fn fast_layout<T: Scalar>(points: &[[T; 3]], voxel_size: [f64; 3], batch: Option<&[i32]>) -> Option<(DenseLayout, WordPlan)> {
+    let n = points.len();
+    if n < 64 {
+        return None;
+    }
+    let ranges = sort_ranges(n);
+    let parts = parallel::map_tasks(ranges.len(), |t| axis_bounds(&points[ranges[t].clone()], batch.map(|b| &b[ranges[t].clone()])));
+    let mut r = FieldRange::EMPTY;
+    for ([lo, hi], finite, (blo, bhi)) in parts {
+        if !finite || blo < 0 || bhi > BATCH_MAX {
+            return None;
+        }
+        let mut c = [[blo; 4], [bhi; 4]];
+        for a in 0..3 {
+            for (e, v) in [lo[a], hi[a]].into_iter().enumerate() {
+                let q = v / voxel_size[a];
+                if !(q >= COORD_MIN as f64 && q < COORD_MAX as f64 + 1.0) {
+                    return None;
+                }
+                c[e][a + 1] = floor_in_range(q);
+            }
+        }
+        r.add_key(pack_unchecked(c[0]));
+        r.add_key(pack_unchecked(c[1]));
+    }
+    let layout = DenseLayout::new(&r);
+    Some((layout, WordPlan::new(n, layout.bits)?))
+}
+
+/// Per-axis min and max, whether all values are finite, and the batch range. Twelve lanes (four
+/// points) of independent accumulators, so that the loop vectorises instead of waiting on one
+/// `min` chain per axis; a NaN or Inf turns the `v * 0` sums into NaN.
+fn axis_bounds<T: Scalar>(points: &[[T; 3]], batch: Option<&[i32]>) -> ([[f64; 3]; 2], bool, (i32, i32)) {
+    let (mut lo, mut hi, mut zero) = ([f64::INFINITY; 12], [f64::NEG_INFINITY; 12], [0.0f64; 12]);
+    let mut lane = |j: usize, v: f64| {
+        lo[j] = if v < lo[j] { v } else { lo[j] };
+        hi[j] = if v > hi[j] { v } else { hi[j] };
+        zero[j] += v * 0.0;
+    };
+    let quads = points.chunks_exact(4);
+    for p in quads.remainder() {
+        (0..3).for_each(|a| lane(a, p[a].to_f64()));
+    }
+    for q in quads {
+        (0..12).for_each(|j| lane(j, q[j / 3][j % 3].to_f64()));
+    }
+    let mut out = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
+    for j in 0..12 {
+        out[0][j % 3] = out[0][j % 3].min(lo[j]);
+        out[1][j % 3] = out[1][j % 3].max(hi[j]);
+    }
+    let finite = zero.iter().all(|&z| z == 0.0);
+    let b = batch.map_or((0, 0), |b| b.iter().fold((i32::MAX, i32::MIN), |(l, h), &b| (l.min(b), h.max(b))));
+    (out, finite, b)
+}
+
+/// Quantises straight into sort words (counting the first radix digit on the way), sorts them,
+/// and reads voxels, counts and inverse off the sorted words; the sort's spare buffer becomes
+/// the inverse. Three buffers of one word per point in all.
+fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
+    let n = points.len();
+    let words = word_buffer(n);
+    let ranges = sort_ranges(n);
+    let digit = plan.digit(0);
+    let hist = parallel::map_tasks(ranges.len(), |t| {
+        let mut h = new_hist();
+        let r = ranges[t].clone();
+        let mut quantize = |i: usize, p: &[T; 3], b: i32, w: &std::sync::atomic::AtomicU64| {
+            let c = [p[0].to_f64() / v[0], p[1].to_f64() / v[1], p[2].to_f64() / v[2]].map(floor_in_range);
+            let word = plan.word(layout.dense_of([b, c[0], c[1], c[2]]), i);
+            w.store(word, Relaxed);
+            h[WordPlan::bucket(word, digit)] += 1;
+        };
+        let (pts, ws) = (&points[r.clone()], &words[r.clone()]);
+        match batch {
+            Some(b) => pts.iter().zip(&b[r.clone()]).zip(ws).enumerate().for_each(|(j, ((p, &b), w))| quantize(r.start + j, p, b, w)),
+            None => pts.iter().zip(ws).enumerate().for_each(|(j, (p, w))| quantize(r.start + j, p, 0, w)),
+        }
+        h
+    });
+    let (sorted, spare) = sort_words(words, word_buffer(n), plan, &ranges, Some(hist));
+    let (coords, counts, inverse) = unique_sorted(&sorted, plan, spare, |d| layout.coords_of(d));
+    Voxels { coords, inverse, counts, dropped: 0 }
+}
+
+/// The general path: checks every point (non-finite ones, range errors with the first failing
+/// point named) and handles dropped points.
+fn voxelize_checked<T: Scalar>(points: &[[T; 3]], voxel_size: [f64; 3], batch: Option<&[i32]>, params: VoxelizeParams) -> Result<Voxels> {
+    let n = points.len();
     let chunk = parallel::chunk_len(n, 1 << 14);
     let n_chunks = n.div_ceil(chunk);
     let per_chunk = parallel::map_tasks(n_chunks, |ci| {
@@ -133,11 +235,14 @@ pub fn voxelize_with_params<T: Scalar>(
 
     let uniq = unique(&keys);
     let coords = uniq.keys.iter().map(|&k| unpack_key(k)).collect();
-    let mut inverse = vec![-1i64; n];
-    match &kept {
-        Some(k) => k.iter().zip(&uniq.inverse).for_each(|(&p, &v)| inverse[p as usize] = v as i64),
-        None => inverse.iter_mut().zip(&uniq.inverse).for_each(|(d, &v)| *d = v as i64),
-    }
+    let inverse = match &kept {
+        Some(k) => {
+            let mut inverse = vec![-1i64; n];
+            k.iter().zip(&uniq.inverse).for_each(|(&p, &v)| inverse[p as usize] = v);
+            inverse
+        }
+        None => uniq.inverse,
+    };
     let counts = uniq.counts;
     Ok(Voxels { coords, inverse, counts, dropped: non_finite })
 }
