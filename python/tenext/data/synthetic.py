@@ -45,8 +45,8 @@ class SceneParams:
     half_size: float = 40.0
     n_hills: int = 4
     n_steps: int = 6
-    n_ditches: int = 4
-    n_ponds: int = 3
+    n_ditches: int = 8
+    n_ponds: int = 5
     n_puddles: int = 6
     n_trees: int = 22
     n_bushes: int = 34
@@ -145,7 +145,7 @@ class Scene:
         for _ in range(rng.poisson(p.n_ditches)):
             x0, y0 = self._away_from_origin(rng, 5.0)
             a = rng.uniform(0, np.pi)
-            length, width, depth = rng.uniform(6, 20), rng.uniform(0.6, 1.5), rng.uniform(0.4, 1.0)
+            length, width, depth = rng.uniform(8, 25), rng.uniform(0.8, 2.2), rng.uniform(0.4, 1.0)
             u = (gx - x0) * np.cos(a) + (gy - y0) * np.sin(a)
             v = -(gx - x0) * np.sin(a) + (gy - y0) * np.cos(a)
             inside = (np.abs(u) < length / 2) & (np.abs(v) < width / 2)
@@ -162,7 +162,7 @@ class Scene:
             best = np.minimum(best, d)
         # water ponds (non-traversable, flat, weak returns) and puddles (traversable)
         water = np.zeros(gx.shape, dtype=bool)
-        for count, cls, rmin, rmax in ((p.n_ponds, 10, 2.0, 5.0), (p.n_puddles, 5, 0.4, 1.2)):
+        for count, cls, rmin, rmax in ((p.n_ponds, 10, 2.5, 6.0), (p.n_puddles, 5, 0.4, 1.2)):
             for _ in range(rng.poisson(count)):
                 cx, cy = self._away_from_origin(rng, 4.0)
                 r = rng.uniform(rmin, rmax)
@@ -182,7 +182,7 @@ class Scene:
         self.height = h.astype(np.float32)
         self.surface = np.where(hazard > 0, hazard, surf).astype(np.uint8)
         # grass blades: up to 0.4 m on grass cells
-        self.grass = np.where(self.surface == 3, rng.uniform(0.05, 0.4, gx.shape), 0.0).astype(np.float32)
+        self.grass = np.where(self.surface == 3, rng.uniform(0.15, 0.4, gx.shape), 0.0).astype(np.float32)
 
     def _away_from_origin(self, rng: np.random.Generator, min_dist: float) -> tuple[float, float]:
         """A random spot at least ``min_dist`` from the origin, a little denser near it than uniform."""
@@ -350,7 +350,7 @@ class Scene:
         dirs = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
         t, cls = self.cast(origin, dirs, s.max_range)
         keep = np.isfinite(t) & (t <= s.max_range)
-        drop_p = np.where(cls == 10, 0.85, s.dropout)  # water returns are few
+        drop_p = np.where(cls == 10, 0.5, s.dropout)  # water returns fewer and weaker
         keep &= rng.random(t.shape[0]) >= drop_p
         r = t[keep] + rng.normal(0.0, s.range_noise, int(keep.sum()))
         world = origin + dirs[keep] * r[:, None]
