@@ -132,8 +132,10 @@ class ScoreHistogram:
         return float(np.sum(dr * pr))
 
     def pr_curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(precision, recall, threshold) per bin edge, thresholds descending."""
+        """(precision, recall, threshold) per bin edge with any prediction above it, thresholds descending."""
         tp, fp = self._counts_above()
         p = float(self.pos.sum())
         thresholds = np.arange(self.bins) / self.bins
-        return (tp / np.maximum(1.0, tp + fp))[::-1], (tp / max(1.0, p))[::-1], thresholds[::-1]
+        some = (tp + fp) > 0  # above the highest score precision is undefined, not 0
+        precision = tp[some] / (tp[some] + fp[some])
+        return precision[::-1], (tp[some] / max(1.0, p))[::-1], thresholds[some][::-1]
