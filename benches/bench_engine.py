@@ -24,9 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
-
 import tenext
+import torch
 from tenext._scan import demo_scan
 from tenext.sparse.conv import MapTensors, sparse_conv
 

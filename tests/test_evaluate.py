@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from tenext.data.synthetic import Sensor, write_scan
 from tenext.evaluate import main
 

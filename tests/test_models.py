@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import tenext
 import torch
 import torch.nn.functional as F
-
-import tenext
 from tenext.models import create_model, list_models
 
 EXPECTED_COUNTS = {

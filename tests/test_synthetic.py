@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from tenext.data import LidarScans, find_scans
 from tenext.data.synthetic import CLASSES, TRAVERSABLE, Scene, Sensor, write_scan
 

@@ -6,8 +6,9 @@ import numpy as np
 
 
 def demo_scan(n_beams: int = 64, n_columns: int = 2048, seed: int = 0) -> np.ndarray:
-    """Ray-cast a spinning 64-beam sensor (+2 to -24.8 degrees) at 1.73 m over a scene of gently
-    rolling ground, a few boxes and poles; returns float32 ``(N, 4)`` x, y, z, intensity.
+    """Ray-cast a spinning 64-beam sensor at 1.73 m over rolling ground and boxes: float32 ``(N, 4)``.
+
+    Beams span +2 to -24.8 degrees; the columns are x, y, z, intensity.
 
     This is the stand-in main-job input until the procedural simulator lands: it has the density
     fall-off and ring structure of a real scan, so voxel counts and kernel-map sizes are realistic.
@@ -30,7 +31,7 @@ def demo_scan(n_beams: int = 64, n_columns: int = 2048, seed: int = 0) -> np.nda
     # axis-aligned boxes (cars, walls) and vertical poles
     boxes = rng.uniform([-40, -40, 0], [40, 40, 0], size=(25, 3))
     sizes = rng.uniform([1.5, 1.5, 1.0], [5.0, 2.5, 3.0], size=(25, 3))
-    for c, s in zip(boxes, sizes):
+    for c, s in zip(boxes, sizes, strict=True):
         lo, hi = c - s / 2 + [0, 0, s[2] / 2], c + s / 2 + [0, 0, s[2] / 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (lo - origin) / d, (hi - origin) / d

@@ -71,6 +71,7 @@ class DropPath(nn.Module):
         self.per_sample = per_sample
 
     def extra_repr(self) -> str:
+        """Show the rate and the mode in ``repr``."""
         return f"p={self.p}, per_sample={self.per_sample}"
 
     def forward(self, x: SparseTensor) -> SparseTensor:

@@ -51,7 +51,8 @@ class SparseTensor:
         manager: CoordinateManager | None = None,
     ) -> None:
         if not isinstance(feats, torch.Tensor) or feats.dim() != 2:
-            raise ValueError(f"feats must be a 2-D torch tensor (M, C), got {getattr(feats, 'shape', type(feats))}")
+            got = getattr(feats, "shape", type(feats))
+            raise ValueError(f"feats must be a 2-D torch tensor (M, C), got {got}")
         stride = int(stride)
         if stride < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
@@ -63,7 +64,8 @@ class SparseTensor:
                 raise ValueError(f"coordinates must be multiples of the tensor stride {stride}")
             manager = CoordinateManager(arr, stride)
         elif manager.coords(stride).shape[0] != feats.shape[0]:
-            raise ValueError(f"feats has {feats.shape[0]} rows but the stride-{stride} coordinates have {manager.coords(stride).shape[0]}")
+            rows = manager.coords(stride).shape[0]
+            raise ValueError(f"feats has {feats.shape[0]} rows but the stride-{stride} coordinates have {rows}")
         self.feats = feats
         self.stride = stride
         self.manager = manager
