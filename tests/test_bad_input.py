@@ -307,9 +307,6 @@ def test_non_contiguous_torch_points_are_made_contiguous():
     np.testing.assert_array_equal(ops.voxelize(t, 0.2)[0], ops.voxelize(PTS, 0.2)[0])
 
 
-@pytest.mark.xfail(strict=True, reason="crates/tenext-py/src/convert.rs rows() accepts F-contiguous arrays "
-                   "(rust-numpy as_slice() allows either order) and reads them as C order; "
-                   "python/tenext/sparse/ops.py guards the public API")
 def test_binding_rejects_column_major_arrays():
     expect(ValueError, lambda: tenext._core.voxelize(np.asfortranarray(PTS), (0.2, 0.2, 0.2)), "contiguous")
     expect(ValueError, lambda: tenext._core.downsample(np.asfortranarray(COORDS), 2), "contiguous")

@@ -271,4 +271,5 @@ def test_from_minkowski_permutes_kernel_rows_to_match_the_dense_reference(k: int
     torch.testing.assert_close(y, expect, rtol=0, atol=1e-12)
     # without the permutation the result differs (the test can fail)
     conv.weight.data.copy_(me_kernel)
-    assert float((conv(tenext.SparseTensor(feats, coords)).feats - expect).abs().max()) > 1e-6
+    with torch.no_grad():
+        assert float((conv(tenext.SparseTensor(feats, coords)).feats - expect).abs().max()) > 1e-6

@@ -106,7 +106,7 @@ fn check_coord(c: [i32; 4], reach: i64) -> Result<()> {
 /// assert!(check_coords(&[[0, COORD_MAX - 2, 0, 0]], 3).is_err());
 /// ```
 pub fn check_coords(coords: &[[i32; 4]], reach: i64) -> Result<()> {
-    if reach < 0 || reach > (1 << AXIS_BITS) {
+    if !(0..=(1 << AXIS_BITS)).contains(&reach) {
         return Err(Error::invalid(format!("kernel reach {reach} is not in [0, {}]", 1 << AXIS_BITS)));
     }
     coords.iter().try_for_each(|&c| check_coord(c, reach))

@@ -7,6 +7,8 @@
 //! - [`downsample`]: coordinates at a coarser tensor stride and the fine-to-coarse map;
 //! - [`kernel_map`]: (input, output) pairs per kernel offset for submanifold, strided and
 //!   transposed sparse convolutions;
+//! - [`ConvPlan`]: the fused sparse convolution (forward and both gradients) over a kernel map,
+//!   with runtime-dispatched SIMD kernels ([`simd_isa`]);
 //! - [`set_num_threads`]: the size of the crate's own thread pool (fork-safe).
 //!
 //! Coordinates are `[b, x, y, z]` rows in voxel units of the finest grid (MinkowskiEngine's
@@ -20,22 +22,29 @@
 //! assert_eq!(map.len(), 4); // two centre pairs and one pair each way along x
 //! ```
 #![deny(missing_docs)]
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 
+mod conv;
 mod downsample;
 mod error;
 mod kernel_map;
 mod key;
 mod parallel;
+// The one exception to `deny(unsafe_code)`: calling `#[target_feature]` functions (AVX2 / AVX-512
+// kernels) is `unsafe`, made sound by runtime feature detection there (see simd/mod.rs).
+#[allow(unsafe_code)]
+mod simd;
 mod sort;
 mod voxelize;
 
 #[cfg(any(test, feature = "test-utils"))]
 pub mod test_utils;
 
+pub use conv::ConvPlan;
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
 pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_num_threads};
+pub use simd::{simd_isa, Isa};
 pub use voxelize::{voxelize, voxelize_with_params, Scalar, VoxelizeParams, Voxels};

@@ -17,9 +17,12 @@ pub fn rows<'a, T: numpy::Element, const W: usize>(arr: &'a PyReadonlyArray2<'_,
     if shape[1] != W {
         return Err(shape_error(name, &format!("(N, {W}) {dtype}"), &shape, dtype));
     }
-    let flat = arr.as_slice().map_err(|_| {
-        PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray), got strides {:?}", arr.strides()))
-    })?;
+    // `as_slice` also accepts Fortran order, whose buffer is not row-major: check C order first.
+    let not_c = || PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray), got strides {:?}", arr.strides()));
+    if !arr.is_c_contiguous() {
+        return Err(not_c());
+    }
+    let flat = arr.as_slice().map_err(|_| not_c())?;
     let (chunks, rest) = flat.as_chunks::<W>();
     debug_assert!(rest.is_empty());
     Ok(chunks)
@@ -50,10 +53,43 @@ fn describe(obj: &Bound<'_, PyAny>, name: &str, expect: &str) -> PyErr {
 pub fn rows_to_numpy<'py, T: numpy::Element + Copy, const W: usize>(py: Python<'py>, v: Vec<[T; W]>) -> PyResult<Bound<'py, PyArray2<T>>> {
     let m = v.len();
     let flat: Vec<T> = v.into_flattened();
-    Ok(flat.into_pyarray(py).reshape([m, W])?)
+    flat.into_pyarray(py).reshape([m, W])
 }
 
 /// Moves a vector into a new 1-D numpy array.
 pub fn vec_to_numpy<T: numpy::Element>(py: Python<'_>, v: Vec<T>) -> Bound<'_, PyArray1<T>> {
     v.into_pyarray(py)
+}
+
+/// Borrows a C-contiguous `(K, A, B)` float32 array as a flat slice and its shape.
+pub fn weight_3d<'a>(arr: &'a numpy::PyReadonlyArray3<'_, f32>, name: &str) -> PyResult<(&'a [f32], [usize; 3])> {
+    let s = arr.shape();
+    let shape = [s[0], s[1], s[2]];
+    if !arr.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray)")));
+    }
+    let flat = arr.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray)")))?;
+    Ok((flat, shape))
+}
+
+/// Borrows a C-contiguous `(N, C)` float32 array as a flat slice and its shape.
+pub fn matrix<'a>(arr: &'a PyReadonlyArray2<'_, f32>, name: &str) -> PyResult<(&'a [f32], [usize; 2])> {
+    let s = arr.shape();
+    let shape = [s[0], s[1]];
+    // `as_slice` also accepts F-contiguous arrays, which would be read in the wrong order.
+    if !arr.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray)")));
+    }
+    let flat = arr.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray)")))?;
+    Ok((flat, shape))
+}
+
+/// Extracts a 3-D float32 array with an error naming the expected dtype.
+pub fn extract_3d<'py>(obj: &Bound<'py, PyAny>, name: &str, expect: &str) -> PyResult<numpy::PyReadonlyArray3<'py, f32>> {
+    obj.extract::<numpy::PyReadonlyArray3<'py, f32>>().map_err(|_| describe(obj, name, expect))
+}
+
+/// Moves a flat vector into a new numpy array of the given shape.
+pub fn vec_to_numpy_shaped<'py, const D: usize>(py: Python<'py>, v: Vec<f32>, shape: [usize; D]) -> PyResult<Bound<'py, numpy::PyArrayDyn<f32>>> {
+    v.into_pyarray(py).reshape(shape.to_vec())
 }

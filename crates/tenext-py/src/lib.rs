@@ -1,5 +1,6 @@
 //! `tenext._core`: the private compiled module. Registration only; see the sibling modules.
 
+mod conv;
 mod convert;
 mod error;
 mod ops;
@@ -11,6 +12,8 @@ use pyo3::prelude::*;
 mod _core {
     #[pymodule_export]
     use crate::ops::{downsample, kernel_map, kernel_offsets, voxelize};
+    #[pymodule_export]
+    use crate::conv::PyConvPlan;
     #[pymodule_export]
     use crate::runtime::{build_info, get_num_threads, set_num_threads};
     #[pymodule_export]

@@ -60,6 +60,8 @@ pub fn kernel_map<'py>(
     Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
 }
 
+type DownsampleOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>);
+
 #[pyfunction]
 #[pyo3(signature = (coords, stride, *, tensor_stride = 1))]
 pub fn downsample<'py>(
@@ -67,7 +69,7 @@ pub fn downsample<'py>(
     coords: &Bound<'py, PyAny>,
     stride: i32,
     tensor_stride: i32,
-) -> PyResult<(Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>)> {
+) -> PyResult<DownsampleOut<'py>> {
     let a = extract_2d::<i32>(coords, "coords", "int32 (N, 4)")?;
     let c = rows::<i32, 4>(&a, "coords", "int32")?;
     let d = core(py.detach(|| tenext_core::downsample(c, stride, tensor_stride)))?;

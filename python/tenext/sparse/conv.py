@@ -5,17 +5,66 @@ each offset's slice by its weight row, and scatter-add all products into the out
 three large torch ops plus one small GEMM per offset, instead of three ops per offset. The backward
 is exact: the same map read the other way for the features, and per-offset ``X^T @ dY`` for the
 weights.
+
+The fused path (`_FusedConv`) runs the same arithmetic in the Rust core for float32 tensors: an
+output-stationary kernel that accumulates every output row in registers, one thread per block of
+rows in a fixed order, so its results are identical at any thread count. Its plan (`ConvPlan`) is
+built once per map and cached on `MapTensors`. Backend choice, in order:
+
+- `set_conv_backend("torch" | "fused" | "auto")` if called (``None`` resets it);
+- else the environment variable ``TENEXT_CONV_BACKEND`` (same values, read at each call);
+- else ``"auto"``: fused for float32 CPU tensors when the core's kernels are vectorized
+  (``tenext.build_info()["fused_conv"]``), torch otherwise.
+
+``"fused"`` uses the Rust kernels for every float32 CPU call, even unvectorized; other dtypes
+(float64 for gradcheck) always take the torch path, which stays the reference.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
+from tenext import _core
+from tenext.sparse import ops as _ops
 from tenext.sparse.ops import KernelMap, indices_to_torch
 
-__all__ = ["MapTensors", "sparse_conv"]
+__all__ = ["MapTensors", "get_conv_backend", "set_conv_backend", "sparse_conv"]
+
+_BACKENDS = ("auto", "torch", "fused")
+_backend_override: str | None = None
+_FUSED_VECTORIZED: bool = bool(_core.build_info().get("fused_conv", False))
+
+
+def set_conv_backend(backend: str | None) -> None:
+    """Choose the sparse-convolution backend: ``"auto"``, ``"torch"`` or ``"fused"``; ``None`` resets.
+
+    This takes precedence over the ``TENEXT_CONV_BACKEND`` environment variable.
+
+    Examples
+    --------
+    >>> set_conv_backend("torch"); get_conv_backend()
+    'torch'
+    >>> set_conv_backend(None)
+    """
+    global _backend_override
+    if backend is not None and backend not in _BACKENDS:
+        raise ValueError(f"backend must be one of {_BACKENDS} or None, got {backend!r}")
+    _backend_override = backend
+
+
+def get_conv_backend() -> str:
+    """The backend setting in force: the `set_conv_backend` value, else ``TENEXT_CONV_BACKEND``, else ``"auto"``."""
+    if _backend_override is not None:
+        return _backend_override
+    env = os.environ.get("TENEXT_CONV_BACKEND", "auto").strip().lower() or "auto"
+    if env not in _BACKENDS:
+        raise ValueError(f"TENEXT_CONV_BACKEND must be one of {_BACKENDS}, got {env!r}")
+    return env
 
 
 @dataclass
@@ -28,13 +77,30 @@ class MapTensors:
     n_out: int
     active: list[tuple[int, int, int]] = field(default_factory=list)
     """(offset k, first pair, end pair) for every offset with at least one pair."""
+    n_in: int | None = None
+    """Number of input rows (needed by the fused path; ``None``: not known)."""
+    _pairs_i32: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    _plan: _core.ConvPlan | None = field(default=None, repr=False)
 
     @classmethod
-    def from_map(cls, kmap: KernelMap, n_out: int) -> MapTensors:
-        """Convert a `KernelMap` from the core."""
+    def from_map(cls, kmap: KernelMap, n_out: int, n_in: int | None = None) -> MapTensors:
+        """Convert a `KernelMap` from the core (``n_in``: rows of the input set, for the fused path)."""
         ptr = [int(v) for v in kmap.offset_ptr]
         active = [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
-        return cls(indices_to_torch(kmap.in_idx), indices_to_torch(kmap.out_idx), ptr, n_out, active)
+        pairs = (kmap.in_idx, kmap.out_idx, np.asarray(kmap.offset_ptr, dtype=np.int64))
+        return cls(indices_to_torch(kmap.in_idx), indices_to_torch(kmap.out_idx), ptr, n_out, active, n_in, pairs)
+
+    def plan(self, n_in: int) -> _core.ConvPlan:
+        """The fused kernels' plan of this map, built on first use and cached."""
+        if self._plan is None or self._plan.n_in != n_in:
+            if self._pairs_i32 is not None:
+                in_idx, out_idx, ptr = self._pairs_i32
+            else:
+                in_idx, out_idx = self.in_idx.numpy(), self.out_idx.numpy()
+                ptr = np.asarray(self.offset_ptr, dtype=np.int64)
+            self._plan = _ops.conv_plan(in_idx, out_idx, ptr, n_in, self.n_out)
+            self._pairs_i32 = None  # the plan holds its own copy
+        return self._plan
 
     @property
     def n_pairs(self) -> int:
@@ -87,8 +153,42 @@ class _GatherGemmScatter(torch.autograd.Function):
         return grad_feats, grad_weight, None
 
 
+class _FusedConv(torch.autograd.Function):
+    """The same convolution in the Rust core (float32): forward and both gradients fused."""
+
+    @staticmethod
+    def forward(ctx, feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> torch.Tensor:  # noqa: ANN001
+        plan = m.plan(int(feats.shape[0]))
+        ctx.save_for_backward(feats, weight)
+        ctx.plan = plan
+        return _ops.fused_conv_forward(plan, feats, weight)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out: torch.Tensor):  # noqa: ANN001, ANN205
+        feats, weight = ctx.saved_tensors
+        plan = ctx.plan
+        grad_out = grad_out.to(torch.float32)
+        grad_feats = grad_weight = None
+        if ctx.needs_input_grad[0]:
+            grad_feats = _ops.fused_conv_backward_features(plan, grad_out, weight)
+        if ctx.needs_input_grad[1]:
+            grad_weight = _ops.fused_conv_backward_weight(plan, feats, grad_out)
+        return grad_feats, grad_weight, None
+
+
+def _use_fused(feats: torch.Tensor, weight: torch.Tensor) -> bool:
+    backend = get_conv_backend()
+    if backend == "torch" or feats.dtype != torch.float32 or feats.device.type != "cpu" or weight.device.type != "cpu":
+        return False
+    return backend == "fused" or _FUSED_VECTORIZED
+
+
 def sparse_conv(feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> torch.Tensor:
     """``out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]``, differentiable in both inputs.
+
+    float32 CPU tensors run in the fused Rust kernels (deterministic at any thread count), other
+    dtypes in torch's gather-GEMM-scatter; see the module docs and `set_conv_backend`.
 
     Parameters
     ----------
@@ -110,6 +210,8 @@ def sparse_conv(feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> tor
         raise ValueError(f"weight has {weight.shape[0]} kernel rows but the map has {len(m.offset_ptr) - 1} offsets")
     if feats.dtype != weight.dtype:
         raise ValueError(f"feats dtype {feats.dtype} differs from weight dtype {weight.dtype}")
+    if _use_fused(feats, weight):
+        return _FusedConv.apply(feats, weight, m)
     return _GatherGemmScatter.apply(feats, weight, m)
 
 

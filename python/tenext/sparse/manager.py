@@ -68,7 +68,7 @@ class CoordinateManager:
             km = ops.kernel_map(
                 a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation, transposed=transposed
             )
-            m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0])
+            m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
         return m
 
     def clear_maps(self) -> None:

@@ -1,0 +1,430 @@
+//! The fused sparse convolution: `out[o] = sum over pairs (i, o, k) of x[i] @ W[k]`, with its
+//! exact backward, without materialising the gathered rows or the per-pair products.
+//!
+//! A [`ConvPlan`] is built once per kernel map. It splits the output rows into blocks of
+//! consecutive rows and, for every block, lists the runs of pairs per offset (*segments*) that
+//! write into it; the feature gradient uses the same layout by input row. One task owns one block
+//! of output rows and walks its segments in ascending offset, so every row is accumulated by one
+//! thread in a fixed order (offsets ascending, then input channels ascending, one fused
+//! multiply-add each): the result does not depend on the thread count, the block size or the ISA.
+//! The weight gradient `dW[k] = sum x[i]^T dy[o]` runs over fixed chunks of each offset's pairs
+//! (independent of the thread count) whose partial sums are added in chunk order.
+//!
+//! Shapes follow `rows @ weight`: features `(N_in, C_in)`, weight `(K, C_in, C_out)`, output
+//! `(N_out, C_out)`, all row-major `f32`.
+
+use crate::error::{Error, Result};
+use crate::parallel;
+use crate::simd::{self, Isa};
+
+/// Pairs per weight-gradient task (fixed, so that the summation order is too).
+const WGRAD_CHUNK: usize = 4096;
+/// Pairs per pass of the weight-gradient kernel inside a task (their rows stay in cache while
+/// the kernel sweeps them once per register tile).
+const WGRAD_SUB: usize = 128;
+
+/// One direction of a plan: pairs of every block of destination rows, as runs per offset.
+#[derive(Debug, Clone)]
+struct Blocked {
+    rows_per_block: usize,
+    n_dst: usize,
+    /// Segments of block `b` are `block_ptr[b]..block_ptr[b + 1]`.
+    block_ptr: Vec<usize>,
+    /// Offset of each segment.
+    seg_k: Vec<u32>,
+    /// Pair range `seg_lo[s]..seg_hi[s]` of each segment (into `src` / `dst`).
+    seg_lo: Vec<usize>,
+    seg_hi: Vec<usize>,
+    /// Source and destination row of every pair, grouped by offset, `dst` strictly ascending
+    /// within each offset.
+    src: Vec<u32>,
+    dst: Vec<u32>,
+}
+
+/// A kernel map prepared for the fused convolution kernels (see the module docs).
+#[derive(Debug, Clone)]
+pub struct ConvPlan {
+    n_in: usize,
+    n_out: usize,
+    n_offsets: usize,
+    offset_ptr: Vec<usize>,
+    /// By output row (forward).
+    fwd: Blocked,
+    /// By input row (feature gradient).
+    bwd: Blocked,
+}
+
+fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
+    idx.iter()
+        .map(|&v| if v >= 0 && (v as usize) < n { Ok(v as u32) } else { Err(Error::IndexOutOfBounds { what: what.into(), index: v as i64, len: n }) })
+        .collect()
+}
+
+/// Rows per block: enough that an offset has a few dozen pairs per block (weight reuse), few
+/// enough that there are tasks for every thread. Depends only on the map.
+fn block_rows(n_pairs: usize, n_offsets: usize, n_dst: usize) -> usize {
+    let per_row = (n_pairs as f64 / n_dst.max(1) as f64).max(1.0);
+    let want = (32.0 * n_offsets as f64 / per_row).clamp(32.0, 1024.0) as usize;
+    let mut b = want.next_power_of_two().min(1024);
+    while b > 32 && n_dst / b < 16 {
+        b /= 2;
+    }
+    b
+}
+
+impl Blocked {
+    /// Sorts every offset's pairs by destination (stable; a no-op for maps from [`crate::kernel_map`])
+    /// and cuts them into segments per block of destination rows.
+    fn build(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
+        for k in 0..offset_ptr.len() - 1 {
+            let (lo, hi) = (offset_ptr[k], offset_ptr[k + 1]);
+            let d = &dst[lo..hi];
+            if d.windows(2).all(|w| w[0] < w[1]) {
+                continue;
+            }
+            let mut order: Vec<usize> = (lo..hi).collect();
+            order.sort_by_key(|&p| dst[p]);
+            let (s2, d2): (Vec<u32>, Vec<u32>) = order.iter().map(|&p| (src[p], dst[p])).unzip();
+            if let Some(w) = d2.windows(2).find(|w| w[0] == w[1]) {
+                return Err(Error::invalid(format!("the kernel map has two pairs with {dst_name} row {} at offset {k}", w[0])));
+            }
+            src[lo..hi].copy_from_slice(&s2);
+            dst[lo..hi].copy_from_slice(&d2);
+        }
+        let k_count = offset_ptr.len() - 1;
+        let rows_per_block = block_rows(src.len(), k_count, n_dst);
+        let n_blocks = n_dst.div_ceil(rows_per_block);
+        // Segments per block: count, prefix-sum, fill (offsets visited in ascending order).
+        let mut count = vec![0usize; n_blocks + 1];
+        let mut runs: Vec<(u32, usize, usize, usize)> = Vec::new(); // (k, lo, hi, block)
+        for k in 0..k_count {
+            let (mut p, hi) = (offset_ptr[k], offset_ptr[k + 1]);
+            while p < hi {
+                let b = dst[p] as usize / rows_per_block;
+                let end_row = ((b + 1) * rows_per_block) as u32;
+                let q = p + dst[p..hi].partition_point(|&d| d < end_row);
+                runs.push((k as u32, p, q, b));
+                count[b + 1] += 1;
+                p = q;
+            }
+        }
+        for b in 0..n_blocks {
+            count[b + 1] += count[b];
+        }
+        let n_seg = runs.len();
+        let (mut seg_k, mut seg_lo, mut seg_hi) = (vec![0u32; n_seg], vec![0usize; n_seg], vec![0usize; n_seg]);
+        let mut fill = count.clone();
+        for &(k, lo, hi, b) in &runs {
+            let s = fill[b];
+            fill[b] += 1;
+            seg_k[s] = k;
+            seg_lo[s] = lo;
+            seg_hi[s] = hi;
+        }
+        Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst })
+    }
+
+    /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`.
+    fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize) -> Vec<f32> {
+        let mut out = vec![0f32; self.n_dst * cb];
+        if cb == 0 || self.n_dst == 0 {
+            return out;
+        }
+        let kw = ca * cb;
+        parallel::for_each_chunk_mut(&mut out, self.rows_per_block * cb, |b, block| {
+            let base = b * self.rows_per_block;
+            for s in self.block_ptr[b]..self.block_ptr[b + 1] {
+                let k = self.seg_k[s] as usize;
+                let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
+                simd::fma_rows(isa, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+            }
+        });
+        out
+    }
+}
+
+fn check_len(what: &str, got: usize, rows: usize, cols: usize) -> Result<()> {
+    let want = rows.checked_mul(cols).ok_or_else(|| Error::TooLarge(format!("{what}: {rows} x {cols} overflows")))?;
+    if got != want {
+        return Err(Error::invalid(format!("{what} has {got} values, expected {rows} x {cols} = {want}")));
+    }
+    Ok(())
+}
+
+impl ConvPlan {
+    /// Prepares a kernel map (`in_idx`, `out_idx`, `offset_ptr` as in [`crate::KernelMap`]) between
+    /// `n_in` input rows and `n_out` output rows.
+    ///
+    /// Errors: an index outside its rows ([`Error::IndexOutOfBounds`]); a malformed `offset_ptr`
+    /// or two pairs of one offset with the same output (or input) row ([`Error::InvalidArgument`]).
+    ///
+    /// ```
+    /// use tenext_core::ConvPlan;
+    /// // two rows, offset 0 maps each row to itself, offset 1 maps row 0 to row 1
+    /// let plan = ConvPlan::new(&[0, 1, 0], &[0, 1, 1], &[0, 2, 3], 2, 2).unwrap();
+    /// let w = [1.0, 10.0]; // K = 2, C_in = C_out = 1
+    /// assert_eq!(plan.forward(&[1.0, 2.0], &w, 1, 1).unwrap(), vec![1.0, 12.0]);
+    /// ```
+    pub fn new(in_idx: &[i32], out_idx: &[i32], offset_ptr: &[i64], n_in: usize, n_out: usize) -> Result<ConvPlan> {
+        if in_idx.len() != out_idx.len() {
+            return Err(Error::invalid(format!("in_idx has {} pairs but out_idx has {}", in_idx.len(), out_idx.len())));
+        }
+        if n_in > u32::MAX as usize || n_out > u32::MAX as usize {
+            return Err(Error::TooLarge("more than 2^32 rows".into()));
+        }
+        let p = in_idx.len() as i64;
+        let ok = !offset_ptr.is_empty()
+            && offset_ptr[0] == 0
+            && *offset_ptr.last().unwrap_or(&-1) == p
+            && offset_ptr.windows(2).all(|w| w[0] <= w[1]);
+        if !ok {
+            return Err(Error::invalid(format!("offset_ptr must rise from 0 to the number of pairs ({p})")));
+        }
+        let offset_ptr: Vec<usize> = offset_ptr.iter().map(|&v| v as usize).collect();
+        let src = check_rows(in_idx, n_in, "in_idx")?;
+        let dst = check_rows(out_idx, n_out, "out_idx")?;
+        let fwd = Blocked::build(src.clone(), dst.clone(), &offset_ptr, n_out, "output")?;
+        let bwd = Blocked::build(dst, src, &offset_ptr, n_in, "input")?;
+        Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd })
+    }
+
+    /// Number of input rows.
+    pub fn n_in(&self) -> usize {
+        self.n_in
+    }
+    /// Number of output rows.
+    pub fn n_out(&self) -> usize {
+        self.n_out
+    }
+    /// Number of kernel offsets (weight rows `K`).
+    pub fn n_offsets(&self) -> usize {
+        self.n_offsets
+    }
+    /// Number of (input, output) pairs.
+    pub fn n_pairs(&self) -> usize {
+        self.fwd.src.len()
+    }
+
+    fn check_weight(&self, weight: &[f32], c_in: usize, c_out: usize) -> Result<()> {
+        let per = c_in.checked_mul(c_out).ok_or_else(|| Error::TooLarge("C_in x C_out overflows".into()))?;
+        check_len("weight", weight.len(), self.n_offsets, per)
+    }
+
+    /// `out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`: feats `(N_in, C_in)`, weight
+    /// `(K, C_in, C_out)`, out `(N_out, C_out)`, row-major.
+    ///
+    /// ```
+    /// use tenext_core::ConvPlan;
+    /// let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+    /// // weight rows: identity and 2 x identity (C = 2)
+    /// let w = [1.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 2.0];
+    /// assert_eq!(plan.forward(&[1.0, 2.0, 3.0, 4.0], &w, 2, 2).unwrap(), vec![7.0, 10.0]);
+    /// ```
+    pub fn forward(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
+        check_len("feats", feats.len(), self.n_in, c_in)?;
+        self.check_weight(weight, c_in, c_out)?;
+        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out))
+    }
+
+    /// The gradient of [`forward`](Self::forward) with respect to `feats`:
+    /// `grad_in[i] = sum over pairs (i, o, k) of grad_out[o] @ weight[k]^T`, shape `(N_in, C_in)`.
+    ///
+    /// ```
+    /// use tenext_core::ConvPlan;
+    /// let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+    /// let w = [3.0, 5.0]; // K = 2, C_in = C_out = 1
+    /// assert_eq!(plan.backward_features(&[2.0], &w, 1, 1).unwrap(), vec![6.0, 10.0]);
+    /// ```
+    pub fn backward_features(&self, grad_out: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
+        check_len("grad_out", grad_out.len(), self.n_out, c_out)?;
+        self.check_weight(weight, c_in, c_out)?;
+        // W[k]^T, (K, C_out, C_in), once per call
+        let mut wt = vec![0f32; weight.len()];
+        let kw = c_in * c_out;
+        for k in 0..self.n_offsets {
+            for c in 0..c_in {
+                for d in 0..c_out {
+                    wt[k * kw + d * c_in + c] = weight[k * kw + c * c_out + d];
+                }
+            }
+        }
+        Ok(self.bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in))
+    }
+
+    /// The gradient of [`forward`](Self::forward) with respect to `weight`:
+    /// `grad_w[k] = sum over pairs (i, o) of offset k of feats[i]^T grad_out[o]`, `(K, C_in, C_out)`.
+    ///
+    /// ```
+    /// use tenext_core::ConvPlan;
+    /// let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+    /// assert_eq!(plan.backward_weight(&[1.0, 2.0], &[3.0], 1, 1).unwrap(), vec![3.0, 6.0]);
+    /// ```
+    pub fn backward_weight(&self, feats: &[f32], grad_out: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
+        check_len("feats", feats.len(), self.n_in, c_in)?;
+        check_len("grad_out", grad_out.len(), self.n_out, c_out)?;
+        let kw = c_in.checked_mul(c_out).ok_or_else(|| Error::TooLarge("C_in x C_out overflows".into()))?;
+        let mut grad = vec![0f32; self.n_offsets * kw];
+        if kw == 0 {
+            return Ok(grad);
+        }
+        let isa = Isa::detect();
+        // Tasks: fixed chunks of every offset's pairs (by-output order of the forward layout).
+        let mut tasks: Vec<(usize, usize, usize)> = Vec::new();
+        for k in 0..self.n_offsets {
+            let (lo, hi) = (self.offset_ptr[k], self.offset_ptr[k + 1]);
+            let mut p = lo;
+            while p < hi {
+                let q = (p + WGRAD_CHUNK).min(hi);
+                tasks.push((k, p, q));
+                p = q;
+            }
+        }
+        let (src, dst) = (&self.fwd.src, &self.fwd.dst);
+        let partials = parallel::map_tasks(tasks.len(), |t| {
+            let (_, lo, hi) = tasks[t];
+            let mut acc = vec![0f32; kw];
+            let mut p = lo;
+            while p < hi {
+                let q = (p + WGRAD_SUB).min(hi);
+                simd::outer_acc(isa, feats, c_in, grad_out, c_out, &src[p..q], &dst[p..q], &mut acc);
+                p = q;
+            }
+            acc
+        });
+        for (&(k, _, _), part) in tasks.iter().zip(&partials) {
+            for (g, v) in grad[k * kw..(k + 1) * kw].iter_mut().zip(part) {
+                *g += v;
+            }
+        }
+        Ok(grad)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_utils::{lidar_like_scan, Lcg};
+
+    fn rand_vec(rng: &mut Lcg, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    struct Case {
+        in_idx: Vec<i32>,
+        out_idx: Vec<i32>,
+        ptr: Vec<i64>,
+        n_in: usize,
+        n_out: usize,
+    }
+
+    fn scan_case(kernel: u32) -> Case {
+        let v = crate::voxelize(&lidar_like_scan(3, 6000, 20.0), [0.3; 3]).unwrap();
+        let m = crate::kernel_map(&v.coords, &v.coords, kernel).unwrap();
+        let n = v.coords.len();
+        Case { in_idx: m.in_idx, out_idx: m.out_idx, ptr: m.offset_ptr, n_in: n, n_out: n }
+    }
+
+    fn strided_case() -> Case {
+        let v = crate::voxelize(&lidar_like_scan(4, 6000, 20.0), [0.3; 3]).unwrap();
+        let d = crate::downsample(&v.coords, 2, 1).unwrap();
+        let m = crate::kernel_map(&v.coords, &d.coords, 2).unwrap();
+        Case { in_idx: m.in_idx, out_idx: m.out_idx, ptr: m.offset_ptr, n_in: v.coords.len(), n_out: d.coords.len() }
+    }
+
+    /// Naive triple loop in f64.
+    fn naive(c: &Case, x: &[f32], w: &[f32], ci: usize, co: usize, dy: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let k_n = c.ptr.len() - 1;
+        let (mut y, mut dx, mut dw) = (vec![0f64; c.n_out * co], vec![0f64; c.n_in * ci], vec![0f64; k_n * ci * co]);
+        for k in 0..k_n {
+            for p in c.ptr[k] as usize..c.ptr[k + 1] as usize {
+                let (i, o) = (c.in_idx[p] as usize, c.out_idx[p] as usize);
+                for a in 0..ci {
+                    for b in 0..co {
+                        let wv = w[(k * ci + a) * co + b] as f64;
+                        y[o * co + b] += x[i * ci + a] as f64 * wv;
+                        dx[i * ci + a] += dy[o * co + b] as f64 * wv;
+                        dw[(k * ci + a) * co + b] += x[i * ci + a] as f64 * dy[o * co + b] as f64;
+                    }
+                }
+            }
+        }
+        (y, dx, dw)
+    }
+
+    fn close(got: &[f32], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what} length");
+        let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
+        for (j, (&g, &w)) in got.iter().zip(want).enumerate() {
+            assert!((g as f64 - w).abs() <= 1e-5 * scale + 1e-5 * w.abs(), "{what}[{j}]: {g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn matches_naive_loop_and_is_thread_independent() {
+        let mut rng = Lcg::new(11);
+        for (case, chans) in [(scan_case(3), vec![(1, 8), (8, 8), (16, 24), (32, 32)]), (scan_case(5), vec![(64, 64), (24, 13)]), (strided_case(), vec![(32, 64), (7, 96)])] {
+            let k_n = case.ptr.len() - 1;
+            let plan = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
+            assert_eq!(plan.n_pairs(), case.in_idx.len());
+            for (ci, co) in chans {
+                let x = rand_vec(&mut rng, case.n_in * ci);
+                let w = rand_vec(&mut rng, k_n * ci * co);
+                let dy = rand_vec(&mut rng, case.n_out * co);
+                let (y, dx, dw) = naive(&case, &x, &w, ci, co, &dy);
+                let mut runs = Vec::new();
+                for t in [1, 2, 3] {
+                    crate::set_num_threads(t);
+                    let got = (
+                        plan.forward(&x, &w, ci, co).unwrap(),
+                        plan.backward_features(&dy, &w, ci, co).unwrap(),
+                        plan.backward_weight(&x, &dy, ci, co).unwrap(),
+                    );
+                    close(&got.0, &y, "forward");
+                    close(&got.1, &dx, "grad feats");
+                    close(&got.2, &dw, "grad weight");
+                    runs.push(got);
+                }
+                assert!(runs.windows(2).all(|r| r[0] == r[1]), "results differ between thread counts ({ci}, {co})");
+            }
+        }
+        crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn unsorted_pairs_give_the_same_result() {
+        let case = scan_case(3);
+        let plan = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
+        // reverse the pairs inside every offset
+        let (mut ii, mut oo) = (case.in_idx.clone(), case.out_idx.clone());
+        for k in 0..case.ptr.len() - 1 {
+            ii[case.ptr[k] as usize..case.ptr[k + 1] as usize].reverse();
+            oo[case.ptr[k] as usize..case.ptr[k + 1] as usize].reverse();
+        }
+        let rev = ConvPlan::new(&ii, &oo, &case.ptr, case.n_in, case.n_out).unwrap();
+        let mut rng = Lcg::new(5);
+        let x = rand_vec(&mut rng, case.n_in * 8);
+        let w = rand_vec(&mut rng, 27 * 64);
+        assert_eq!(plan.forward(&x, &w, 8, 8).unwrap(), rev.forward(&x, &w, 8, 8).unwrap());
+        let dy = rand_vec(&mut rng, case.n_out * 8);
+        assert_eq!(plan.backward_features(&dy, &w, 8, 8).unwrap(), rev.backward_features(&dy, &w, 8, 8).unwrap());
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        assert!(matches!(ConvPlan::new(&[0, 2], &[0, 0], &[0, 1, 2], 2, 1), Err(Error::IndexOutOfBounds { .. })));
+        assert!(matches!(ConvPlan::new(&[0, 1], &[0, 1], &[0, 2, 2], 2, 1), Err(Error::IndexOutOfBounds { .. })));
+        assert!(matches!(ConvPlan::new(&[0, -1], &[0, 0], &[0, 1, 2], 2, 1), Err(Error::IndexOutOfBounds { .. })));
+        assert!(matches!(ConvPlan::new(&[0, 1], &[0, 0], &[0, 1], 2, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(ConvPlan::new(&[0, 1], &[0, 0], &[0, 2], 2, 1), Err(Error::InvalidArgument(_)))); // duplicate output at offset 0
+        assert!(matches!(ConvPlan::new(&[0], &[0, 0], &[0, 1], 2, 1), Err(Error::InvalidArgument(_))));
+        let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+        assert!(matches!(plan.forward(&[1.0; 3], &[1.0; 2], 1, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(plan.forward(&[1.0; 2], &[1.0; 3], 1, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(plan.backward_features(&[1.0; 2], &[1.0; 2], 1, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(plan.backward_weight(&[1.0; 2], &[1.0; 2], 1, 1), Err(Error::InvalidArgument(_))));
+        assert_eq!(plan.forward(&[], &[], 0, 0).unwrap(), Vec::<f32>::new());
+        let empty = ConvPlan::new(&[], &[], &[0, 0], 3, 2).unwrap();
+        assert_eq!(empty.forward(&[1.0; 6], &[1.0; 4], 2, 2).unwrap(), vec![0.0; 4]);
+        assert_eq!(empty.backward_weight(&[1.0; 6], &[1.0; 4], 2, 2).unwrap(), vec![0.0; 4]);
+    }
+}

@@ -1,0 +1,184 @@
+//! Runtime-dispatched SIMD kernels of the fused sparse convolution (the crate's only `unsafe`).
+//!
+//! Each kernel has one portable body in `kernels.rs`. Called directly, that body is the safe
+//! scalar twin; `x86.rs` instantiates it inside `#[target_feature]` functions for AVX-512 and
+//! AVX2 + FMA. [`Isa::detect`] picks the best one the CPU supports (once, cached), and the
+//! dispatchers below call a target-feature function only for an ISA that was detected: that
+//! check is what makes the `unsafe` calls sound. `TENEXT_SIMD=scalar|avx2|avx512` caps the choice
+//! (never above what the CPU has), e.g. to compare ISAs from Python.
+//!
+//! All variants accumulate with fused multiply-adds in the same order, so they agree bitwise.
+
+mod kernels;
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
+use std::sync::OnceLock;
+
+/// An instruction set the kernels are compiled for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Isa {
+    /// Portable Rust (the safe twin; `mul_add` without hardware FMA is slow but exact).
+    Scalar,
+    /// AVX2 with FMA: 16 registers of 8 floats.
+    Avx2Fma,
+    /// AVX-512F: 32 registers of 16 floats.
+    Avx512f,
+}
+
+impl Isa {
+    /// The best ISA this CPU supports, capped by `TENEXT_SIMD` (read once per process).
+    pub fn detect() -> Isa {
+        static ISA: OnceLock<Isa> = OnceLock::new();
+        *ISA.get_or_init(|| {
+            let best = Isa::best_supported();
+            match std::env::var("TENEXT_SIMD").ok().as_deref() {
+                Some("scalar") => Isa::Scalar,
+                Some("avx2") => best.min(Isa::Avx2Fma),
+                _ => best,
+            }
+        })
+    }
+
+    fn best_supported() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Isa::Avx512f;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return Isa::Avx2Fma;
+            }
+        }
+        Isa::Scalar
+    }
+
+    /// Whether this CPU can run kernels compiled for `self`.
+    pub fn is_supported(self) -> bool {
+        self <= Isa::best_supported()
+    }
+
+    /// The name reported by `build_info()`: `"avx512f"`, `"avx2+fma"` or `"scalar"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Scalar => "scalar",
+            Isa::Avx2Fma => "avx2+fma",
+            Isa::Avx512f => "avx512f",
+        }
+    }
+}
+
+/// The name of the ISA the fused convolution kernels dispatch to on this machine.
+///
+/// ```
+/// assert!(["avx512f", "avx2+fma", "scalar"].contains(&tenext_core::simd_isa()));
+/// ```
+pub fn simd_isa() -> &'static str {
+    Isa::detect().name()
+}
+
+/// `out[dst[j] - base] += x[src[j]] @ w` for every pair `j` (`w` is `cin x cout` row-major, `dst`
+/// values distinct). Falls back to the scalar twin for an ISA the CPU lacks.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn fma_rows(isa: Isa, x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if isa.is_supported() {
+        match isa {
+            // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+            Isa::Avx512f => return unsafe { x86::fma_rows_avx512(x, cin, w, cout, src, dst, base, out) },
+            // SAFETY: as above.
+            Isa::Avx2Fma => return unsafe { x86::fma_rows_avx2(x, cin, w, cout, src, dst, base, out) },
+            Isa::Scalar => {}
+        }
+    }
+    let _ = isa;
+    kernels::fma_rows::<false>(x, cin, w, cout, src, dst, base, out)
+}
+
+/// `acc += sum_j x[src[j]]^T @ g[dst[j]]` (`acc` `cin x cout`, rows of `x` `cin`, of `g` `cout`).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if isa.is_supported() {
+        match isa {
+            // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+            Isa::Avx512f => return unsafe { x86::outer_acc_avx512(x, cin, g, cout, src, dst, acc) },
+            // SAFETY: as above.
+            Isa::Avx2Fma => return unsafe { x86::outer_acc_avx2(x, cin, g, cout, src, dst, acc) },
+            Isa::Scalar => {}
+        }
+    }
+    let _ = isa;
+    kernels::outer_acc::<false>(x, cin, g, cout, src, dst, acc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_utils::Lcg;
+
+    fn rand_vec(rng: &mut Lcg, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    fn all_isas() -> Vec<Isa> {
+        [Isa::Scalar, Isa::Avx2Fma, Isa::Avx512f].into_iter().filter(|i| i.is_supported()).collect()
+    }
+
+    #[test]
+    fn simd_twins_agree_bitwise_with_scalar() {
+        let mut rng = Lcg::new(7);
+        for &(cin, cout) in &[(1, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7)] {
+            let n_in = 50;
+            let x = rand_vec(&mut rng, n_in * cin);
+            let w = rand_vec(&mut rng, cin * cout);
+            let src: Vec<u32> = (0..37).map(|_| rng.next() % n_in as u32).collect();
+            let dst: Vec<u32> = (0..37u32).map(|j| 5 + 2 * j).collect();
+            let base = 5;
+            let init = rand_vec(&mut rng, 80 * cout);
+            let mut expect = init.clone();
+            kernels::fma_rows::<false>(&x, cin, &w, cout, &src, &dst, base, &mut expect);
+            // a naive loop with the same fused multiply-add order
+            let mut naive = init.clone();
+            for (&s, &d) in src.iter().zip(&dst) {
+                for col in 0..cout {
+                    let mut a = naive[(d as usize - base) * cout + col];
+                    for c in 0..cin {
+                        a = x[s as usize * cin + c].mul_add(w[c * cout + col], a);
+                    }
+                    naive[(d as usize - base) * cout + col] = a;
+                }
+            }
+            assert_eq!(expect, naive, "scalar twin vs naive, cin {cin} cout {cout}");
+            for isa in all_isas() {
+                let mut got = init.clone();
+                fma_rows(isa, &x, cin, &w, cout, &src, &dst, base, &mut got);
+                assert_eq!(got, expect, "fma_rows {isa:?} cin {cin} cout {cout}");
+            }
+
+            let n_out = 80;
+            let g = rand_vec(&mut rng, n_out * cout);
+            let acc0 = rand_vec(&mut rng, cin * cout);
+            let mut expect = acc0.clone();
+            kernels::outer_acc::<false>(&x, cin, &g, cout, &src, &dst, &mut expect);
+            let mut naive = acc0.clone();
+            for c in 0..cin {
+                for col in 0..cout {
+                    for (&s, &d) in src.iter().zip(&dst) {
+                        let (s, d) = (s as usize, d as usize);
+                        naive[c * cout + col] = x[s * cin + c].mul_add(g[d * cout + col], naive[c * cout + col]);
+                    }
+                }
+            }
+            assert_eq!(expect, naive, "outer scalar twin vs naive, cin {cin} cout {cout}");
+            for isa in all_isas() {
+                let mut got = acc0.clone();
+                outer_acc(isa, &x, cin, &g, cout, &src, &dst, &mut got);
+                assert_eq!(got, expect, "outer_acc {isa:?} cin {cin} cout {cout}");
+            }
+        }
+    }
+}

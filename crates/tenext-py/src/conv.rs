@@ -1,0 +1,91 @@
+//! Bindings of the fused sparse convolution: a `ConvPlan` built once per kernel map, whose methods
+//! convert, release the GIL, call core, and convert back.
+
+use numpy::PyArrayDyn;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::convert::{extract_1d, extract_2d, extract_3d, matrix, slice, vec_to_numpy_shaped, weight_3d};
+use crate::error::{core, PyResult};
+
+#[pyclass(name = "ConvPlan", frozen)]
+pub struct PyConvPlan {
+    inner: tenext_core::ConvPlan,
+}
+
+fn shape_mismatch(what: &str, got: &[usize], want: &str) -> PyErr {
+    PyValueError::new_err(format!("{what} has shape {got:?}, expected {want}"))
+}
+
+#[pymethods]
+impl PyConvPlan {
+    #[new]
+    #[pyo3(signature = (in_idx, out_idx, offset_ptr, n_in, n_out))]
+    fn new(py: Python<'_>, in_idx: &Bound<'_, PyAny>, out_idx: &Bound<'_, PyAny>, offset_ptr: &Bound<'_, PyAny>, n_in: usize, n_out: usize) -> PyResult<Self> {
+        let a = extract_1d::<i32>(in_idx, "in_idx", "int32 (P,)")?;
+        let b = extract_1d::<i32>(out_idx, "out_idx", "int32 (P,)")?;
+        let c = extract_1d::<i64>(offset_ptr, "offset_ptr", "int64 (K + 1,)")?;
+        let (a, b, c) = (slice(&a, "in_idx")?, slice(&b, "out_idx")?, slice(&c, "offset_ptr")?);
+        let inner = core(py.detach(|| tenext_core::ConvPlan::new(a, b, c, n_in, n_out)))?;
+        Ok(PyConvPlan { inner })
+    }
+
+    #[getter]
+    fn n_in(&self) -> usize {
+        self.inner.n_in()
+    }
+    #[getter]
+    fn n_out(&self) -> usize {
+        self.inner.n_out()
+    }
+    #[getter]
+    fn n_offsets(&self) -> usize {
+        self.inner.n_offsets()
+    }
+    #[getter]
+    fn n_pairs(&self) -> usize {
+        self.inner.n_pairs()
+    }
+
+    fn forward<'py>(&self, py: Python<'py>, feats: &Bound<'py, PyAny>, weight: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let f = extract_2d::<f32>(feats, "feats", "float32 (N_in, C_in)")?;
+        let w = extract_3d(weight, "weight", "float32 (K, C_in, C_out)")?;
+        let (fs, [_, ci]) = matrix(&f, "feats")?;
+        let (ws, [_, wi, co]) = weight_3d(&w, "weight")?;
+        if wi != ci {
+            return Err(shape_mismatch("weight", &[w_k(&w), wi, co], &format!("(K, {ci}, C_out)")));
+        }
+        let out = core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?;
+        vec_to_numpy_shaped(py, out, [self.inner.n_out(), co])
+    }
+
+    fn backward_features<'py>(&self, py: Python<'py>, grad_out: &Bound<'py, PyAny>, weight: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let g = extract_2d::<f32>(grad_out, "grad_out", "float32 (N_out, C_out)")?;
+        let w = extract_3d(weight, "weight", "float32 (K, C_in, C_out)")?;
+        let (gs, [_, co]) = matrix(&g, "grad_out")?;
+        let (ws, [_, ci, wo]) = weight_3d(&w, "weight")?;
+        if wo != co {
+            return Err(shape_mismatch("weight", &[w_k(&w), ci, wo], &format!("(K, C_in, {co})")));
+        }
+        let out = core(py.detach(|| self.inner.backward_features(gs, ws, ci, co)))?;
+        vec_to_numpy_shaped(py, out, [self.inner.n_in(), ci])
+    }
+
+    fn backward_weight<'py>(&self, py: Python<'py>, feats: &Bound<'py, PyAny>, grad_out: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let f = extract_2d::<f32>(feats, "feats", "float32 (N_in, C_in)")?;
+        let g = extract_2d::<f32>(grad_out, "grad_out", "float32 (N_out, C_out)")?;
+        let (fs, [_, ci]) = matrix(&f, "feats")?;
+        let (gs, [_, co]) = matrix(&g, "grad_out")?;
+        let out = core(py.detach(|| self.inner.backward_weight(fs, gs, ci, co)))?;
+        vec_to_numpy_shaped(py, out, [self.inner.n_offsets(), ci, co])
+    }
+
+    fn __repr__(&self) -> String {
+        format!("ConvPlan(n_in={}, n_out={}, n_offsets={}, n_pairs={})", self.inner.n_in(), self.inner.n_out(), self.inner.n_offsets(), self.inner.n_pairs())
+    }
+}
+
+fn w_k(w: &numpy::PyReadonlyArray3<'_, f32>) -> usize {
+    use numpy::PyUntypedArrayMethods;
+    w.shape()[0]
+}
