@@ -27,7 +27,7 @@ import numpy as np
 import tenext
 import torch
 from tenext._scan import demo_scan
-from tenext.sparse.conv import MapTensors, sparse_conv
+from tenext.sparse.conv import MapTensors, get_conv_backend, sparse_conv
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_SCAN = REPO.parent / "shared" / "data" / "real" / "semantickitti" / "seq00_000000_mini-kitti" / "000000.bin"
@@ -95,24 +95,29 @@ def numpy_voxelize(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.nda
 
 
 def numpy_kernel_map(in_coords: np.ndarray, out_coords: np.ndarray, k: int, step: int = 1) -> tuple:
+    """Packed int64 keys, both sides sorted, one ``np.searchsorted`` per offset (sorted probes stay
+    cache-friendly), then each offset's pairs put in output-row order: the strong numpy baseline."""
     keys_in = pack_np(in_coords)
-    order = np.argsort(keys_in, kind="stable")
-    sorted_keys = keys_in[order]
+    in_order = np.argsort(keys_in, kind="stable")
+    sorted_in = keys_in[in_order]
     keys_out = pack_np(out_coords)
+    out_order = np.argsort(keys_out, kind="stable")
+    sorted_out = keys_out[out_order]
     lo = -(k - 1) // 2 if k % 2 else 0
     rng = range(lo, lo + k)
     ins, outs, ptr = [], [], [0]
     for dx in rng:
         for dy in rng:
             for dz in rng:
-                probe = keys_out + ((dx * step) << 40) + ((dy * step) << 20) + dz * step
-                pos = np.searchsorted(sorted_keys, probe)
-                pos[pos == sorted_keys.shape[0]] = 0
-                hit = sorted_keys[pos] == probe
-                out = np.flatnonzero(hit)
-                ins.append(order[pos[out]])
-                outs.append(out)
-                ptr.append(ptr[-1] + out.shape[0])
+                probe = sorted_out + (((dx * step) << 40) + ((dy * step) << 20) + dz * step)
+                pos = np.searchsorted(sorted_in, probe)
+                pos[pos == sorted_in.shape[0]] = 0
+                hit = np.flatnonzero(sorted_in[pos] == probe)
+                out_rows = out_order[hit]
+                by_out = np.argsort(out_rows, kind="stable")
+                ins.append(in_order[pos[hit]][by_out])
+                outs.append(out_rows[by_out])
+                ptr.append(ptr[-1] + hit.shape[0])
     return np.concatenate(ins).astype(np.int32), np.concatenate(outs).astype(np.int32), np.asarray(ptr)
 
 
@@ -188,9 +193,13 @@ def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
 
 
 def tenext_map_for_conv(in_c: np.ndarray, out_c: np.ndarray, k: int) -> MapTensors:
-    """Everything the conv consumes, from coordinates: the map plus its torch conversion."""
+    """Everything the conv consumes, from coordinates: the map, its torch conversion and, when the
+    fused kernels are in use, their plan (so the map time includes every transformation)."""
     km = tenext.ops.kernel_map(in_c, out_c, k)
-    return MapTensors.from_map(km, n_out=out_c.shape[0])
+    m = MapTensors.from_map(km, n_out=out_c.shape[0], n_in=in_c.shape[0])
+    if get_conv_backend() != "torch":
+        m.plan(in_c.shape[0])
+    return m
 
 
 def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
@@ -202,7 +211,12 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
             cases = [("subm k=3", c, c, 3), ("subm k=7", c, c, 7), ("k=2 s=2", c, coarse, 2)]
             for label, a, b, k in cases:
                 ours = timeit(lambda: tenext_map_for_conv(a, b, k), reps)
-                pairs = len(tenext.ops.kernel_map(a, b, k))
+                ref = tenext.ops.kernel_map(a, b, k)
+                pairs = len(ref)
+                ni, no, nptr = numpy_kernel_map(a, b, k)
+                same = np.array_equal(ni, ref.in_idx) and np.array_equal(no, ref.out_idx) and np.array_equal(nptr, ref.offset_ptr)
+                if not same:
+                    print(f"# WARNING: the numpy map differs from tenext's ({name}, {v} m, {label})")
                 slow = k == 7 and c.shape[0] > 60_000
                 npy = timeit(lambda: numpy_kernel_map(a, b, k), max(3, reps // 3) if slow else reps, warmup=1)
                 spc = None
@@ -224,6 +238,22 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                              fmt_ratio(npy, ours), fmt_ratio(spc, ours)])
     table("kernel maps from shuffled int32 coords (ms, median; tenext includes the conv's map conversion)",
           ["input", "voxel m", "map", "voxels", "pairs", "tenext", "numpy", "spconv 1thr", "vs numpy", "vs spconv"], rows)
+
+
+def bench_size_sweep(scans: dict[str, np.ndarray], reps: int) -> None:
+    """tenext vs the numpy baseline from 10^3 to 10^6 voxels (the scan tiled with shifted copies)."""
+    base = shuffled_coords(next(iter(scans.values())), 0.05)
+    rows = []
+    for n in (1_000, 10_000, 100_000, 1_000_000):
+        copies = -(-n // base.shape[0])
+        tiles = [base + np.array([0, 4000 * t, 0, 0], np.int32) for t in range(copies)]
+        c = np.ascontiguousarray(np.concatenate(tiles)[np.random.default_rng(n).permutation(copies * base.shape[0])[:n]])
+        for k in (3, 7):
+            r = 3 if n >= 1_000_000 else reps
+            ours = timeit(lambda: tenext_map_for_conv(c, c, k), r, warmup=1)
+            npy = timeit(lambda: numpy_kernel_map(c, c, k), 1 if n >= 1_000_000 and k == 7 else min(r, 3), warmup=0)
+            rows.append([f"{n:,}", f"{k}", fmt_ms(ours), fmt_ms(npy), fmt_ratio(npy, ours)])
+    table("submanifold kernel map vs numpy by size (ms, median)", ["voxels", "k", "tenext", "numpy", "vs numpy"], rows)
 
 
 def torch_peer_conv(feats: torch.Tensor, weight: torch.Tensor, per_offset: list[tuple[int, torch.Tensor, torch.Tensor]],
@@ -288,12 +318,13 @@ def spconv_conv_times(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> tup
     try:
         conv = sp.SubMConv3d(ch, ch, k, padding=k // 2, bias=False, indice_key="bench", algo=ConvAlgo.Native)
         feats = torch.randn(coords.shape[0], ch)
-        x = sp.SparseConvTensor(feats, idx, shape, 1)
-        conv(x)  # builds and caches the pairs in x.indice_dict
+        # The pairs are cached in the *output's* indice_dict; a tensor built with that dict reuses them.
+        pairs = conv(sp.SparseConvTensor(feats, idx, shape, 1)).indice_dict
+        x = sp.SparseConvTensor(feats, idx, shape, 1, indice_dict=pairs)
         fwd = timeit(lambda: conv(x), reps)
 
         def fb() -> None:
-            xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=x.indice_dict)
+            xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=pairs)
             conv(xr).features.sum().backward()
 
         fb_t = timeit(fb, reps)
@@ -308,7 +339,7 @@ def spconv_conv_times(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> tup
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repeats; conv grid at 0.2 m only")
-    parser.add_argument("--parts", default="voxelize,kmap,conv")
+    parser.add_argument("--parts", default="voxelize,kmap,sweep,conv")
     parser.add_argument("--repeats", type=int, default=None)
     args = parser.parse_args(argv)
     info = tenext.build_info()
@@ -333,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_voxelize(scans, reps, sp, o3d)
     if "kmap" in parts:
         bench_kernel_maps(scans, reps, sp)
+    if "sweep" in parts:
+        bench_size_sweep(scans, reps)
     if "conv" in parts:
         bench_conv(scans, max(3, reps // 2), sp, args.quick)
     return 0

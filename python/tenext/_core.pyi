@@ -4,6 +4,21 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "BATCH_MAX",
+    "COORD_MAX",
+    "COORD_MIN",
+    "ConvPlan",
+    "TenextError",
+    "build_info",
+    "downsample",
+    "get_num_threads",
+    "kernel_map",
+    "kernel_offsets",
+    "set_num_threads",
+    "voxelize",
+]
+
 COORD_MIN: int
 COORD_MAX: int
 BATCH_MAX: int
