@@ -55,9 +55,14 @@ pub struct ConvPlan {
 }
 
 fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
-    idx.iter()
-        .map(|&v| if v >= 0 && (v as usize) < n { Ok(v as u32) } else { Err(Error::IndexOutOfBounds { what: what.into(), index: v as i64, len: n }) })
-        .collect()
+    // A branch-free min / max pass (vectorises) proves every index in range; only a failure walks
+    // the array again to name the first bad index.
+    let (lo, hi) = idx.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    if !idx.is_empty() && (lo < 0 || hi as i64 >= n as i64) {
+        let bad = idx.iter().copied().find(|&v| v < 0 || v as i64 >= n as i64).unwrap_or(hi);
+        return Err(Error::IndexOutOfBounds { what: what.into(), index: bad as i64, len: n });
+    }
+    Ok(idx.iter().map(|&v| v as u32).collect())
 }
 
 /// Rows per block: enough that an offset has a few dozen pairs per block (weight reuse), few
@@ -76,20 +81,23 @@ impl Blocked {
     /// Sorts every offset's pairs by destination (stable; a no-op for maps from [`crate::kernel_map`])
     /// and cuts them into segments per block of destination rows.
     fn build(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
-        for k in 0..offset_ptr.len() - 1 {
-            let (lo, hi) = (offset_ptr[k], offset_ptr[k + 1]);
-            let d = &dst[lo..hi];
-            if d.windows(2).all(|w| w[0] < w[1]) {
-                continue;
+        let sorted = (0..offset_ptr.len() - 1).all(|k| dst[offset_ptr[k]..offset_ptr[k + 1]].windows(2).all(|w| w[0] < w[1]));
+        if !sorted {
+            // One stable radix sort of all pairs by (offset, destination) instead of a comparison
+            // sort per offset: the by-input layout of every map takes this path.
+            let mut keys = vec![0u64; dst.len()];
+            for k in 0..offset_ptr.len() - 1 {
+                for p in offset_ptr[k]..offset_ptr[k + 1] {
+                    keys[p] = ((k as u64) << 36) | dst[p] as u64;
+                }
             }
-            let mut order: Vec<usize> = (lo..hi).collect();
-            order.sort_by_key(|&p| dst[p]);
-            let (s2, d2): (Vec<u32>, Vec<u32>) = order.iter().map(|&p| (src[p], dst[p])).unzip();
-            if let Some(w) = d2.windows(2).find(|w| w[0] == w[1]) {
-                return Err(Error::invalid(format!("the kernel map has two pairs with {dst_name} row {} at offset {k}", w[0])));
+            let order = crate::sort::argsort(&keys);
+            if let Some(w) = order.keys.windows(2).find(|w| w[0] == w[1]) {
+                let (k, row) = (w[0] >> 36, w[0] & ((1 << 36) - 1));
+                return Err(Error::invalid(format!("the kernel map has two pairs with {dst_name} row {row} at offset {k}")));
             }
-            src[lo..hi].copy_from_slice(&s2);
-            dst[lo..hi].copy_from_slice(&d2);
+            src = order.perm.iter().map(|&p| src[p as usize]).collect();
+            dst = order.keys.iter().map(|&key| (key & ((1 << 36) - 1)) as u32).collect();
         }
         let k_count = offset_ptr.len() - 1;
         let rows_per_block = block_rows(src.len(), k_count, n_dst);
