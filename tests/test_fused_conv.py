@@ -113,7 +113,7 @@ def test_bitwise_identical_at_one_and_two_threads(name: str, m: MapTensors, n_in
         y.backward(gy)
         runs.append((y.detach(), xx.grad, ww.grad))
     for r in runs[1:]:
-        for a, b in zip(runs[0], r):
+        for a, b in zip(runs[0], r, strict=True):
             assert torch.equal(a, b)
 
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from tenext._yaml import read_yaml_mapping
 from tenext.data.io import ScanFileError, read_kitti_bin, read_label
 from tenext.data.labels import LabelMap, load_label_map
 
@@ -113,13 +113,9 @@ def find_scans(inputs: str | Path | Sequence[str | Path]) -> list[ScanRecord]:
 def read_split(path: str | Path) -> dict[str, list[ScanRecord]]:
     """Read a split YAML ``{split_name: [bin paths relative to the YAML]}``."""
     p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise ScanFileError(f"{p}: no such split file") from None
-    except yaml.YAMLError as e:
-        raise ScanFileError(f"{p}: not valid YAML ({e})") from None
-    if not isinstance(doc, dict) or not all(isinstance(v, list) for v in doc.values()):
+    expected = "a mapping from split names to lists of .bin paths"
+    doc = read_yaml_mapping(p, ScanFileError, "split file", expected)
+    if not all(isinstance(v, list) for v in doc.values()):
         raise ScanFileError(f"{p}: expected a mapping from split names to lists of .bin paths")
     out = {}
     for name, files in doc.items():

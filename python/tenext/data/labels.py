@@ -11,7 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
+
+from tenext._yaml import read_yaml_mapping
 
 __all__ = ["IGNORE", "LabelMap", "available_label_maps", "load_label_map"]
 
@@ -56,14 +57,7 @@ def load_label_map(name_or_path: str | Path) -> LabelMap:
         path = _DIR / f"{name_or_path}.yaml"
         if not path.exists():
             raise ValueError(f"unknown label map {name_or_path!r}; shipped: {', '.join(available_label_maps())}")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: label map file not found") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{path}: expected a mapping with 'traversable' and 'ignore' lists")
+    doc = read_yaml_mapping(path, ValueError, "label map file", "a mapping with 'traversable' and 'ignore' lists")
     unknown = set(doc) - {"name", "traversable", "ignore", "default"}
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")

@@ -205,7 +205,8 @@ def sparse_conv(feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> tor
         ``(N_out, C_out)`` output features.
     """
     if feats.dim() != 2 or weight.dim() != 3 or feats.shape[1] != weight.shape[1]:
-        raise ValueError(f"feats (N, {tuple(weight.shape)[1:2]}) does not match weight {tuple(weight.shape)}: got {tuple(feats.shape)}")
+        raise ValueError(f"feats {tuple(feats.shape)} do not match weight (K, C_in, C_out) = {tuple(weight.shape)}: "
+                         f"need (N, {weight.shape[1] if weight.dim() == 3 else 'C_in'})")
     if weight.shape[0] != len(m.offset_ptr) - 1:
         raise ValueError(f"weight has {weight.shape[0]} kernel rows but the map has {len(m.offset_ptr) - 1} offsets")
     if feats.dtype != weight.dtype:

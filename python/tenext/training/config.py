@@ -15,6 +15,8 @@ from typing import Any
 
 import yaml
 
+from tenext._yaml import read_yaml_mapping
+
 __all__ = ["ConfigError", "DataConfig", "ModelConfig", "OptimConfig", "TrainConfig", "apply_overrides", "config_to_yaml",
            "load_config"]
 
@@ -171,15 +173,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if path is not None:
         p = Path(path)
         where = str(p)
-        try:
-            loaded = yaml.safe_load(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: config file not found") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{p}: not valid YAML ({e})") from None
-        if loaded is not None and not isinstance(loaded, dict):
-            raise ConfigError(f"{p}: expected a mapping at the top level")
-        data = loaded or {}
+        data = read_yaml_mapping(p, ConfigError, "config file", "a mapping at the top level")
     data = apply_overrides(data, overrides or [])
     cfg = _from_dict(TrainConfig, data, where)
     _validate(cfg, where)
