@@ -50,8 +50,9 @@ pub struct ConvPlan {
     offset_ptr: Vec<usize>,
     /// By output row (forward).
     fwd: Blocked,
-    /// By input row (feature gradient).
-    bwd: Blocked,
+    /// By input row (feature gradient): built on the first backward call, since inference never
+    /// needs it and it costs a full re-sort of the map.
+    bwd: std::sync::OnceLock<Result<Blocked>>,
 }
 
 fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
@@ -164,7 +165,9 @@ impl ConvPlan {
     /// `n_in` input rows and `n_out` output rows.
     ///
     /// Errors: an index outside its rows ([`Error::IndexOutOfBounds`]); a malformed `offset_ptr`
-    /// or two pairs of one offset with the same output (or input) row ([`Error::InvalidArgument`]).
+    /// or two pairs of one offset with the same output row ([`Error::InvalidArgument`]). Two
+    /// pairs of one offset with the same input row are reported by the first
+    /// [`backward_features`](Self::backward_features), which builds the by-input layout.
     ///
     /// ```
     /// use tenext_core::ConvPlan;
@@ -191,9 +194,8 @@ impl ConvPlan {
         let offset_ptr: Vec<usize> = offset_ptr.iter().map(|&v| v as usize).collect();
         let src = check_rows(in_idx, n_in, "in_idx")?;
         let dst = check_rows(out_idx, n_out, "out_idx")?;
-        let fwd = Blocked::build(src.clone(), dst.clone(), &offset_ptr, n_out, "output")?;
-        let bwd = Blocked::build(dst, src, &offset_ptr, n_in, "input")?;
-        Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd })
+        let fwd = Blocked::build(src, dst, &offset_ptr, n_out, "output")?;
+        Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
     }
 
     /// Number of input rows.
@@ -256,7 +258,12 @@ impl ConvPlan {
                 }
             }
         }
-        Ok(self.bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in))
+        let bwd = self
+            .bwd
+            .get_or_init(|| Blocked::build(self.fwd.dst.clone(), self.fwd.src.clone(), &self.offset_ptr, self.n_in, "input"))
+            .as_ref()
+            .map_err(Clone::clone)?;
+        Ok(bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `weight`:
