@@ -1,4 +1,5 @@
-# TE-NeXt on simulated scans only: a short run that fits about 30 minutes on 2 CPU cores.
+# TE-NeXt on simulated scans only: 30 epochs, 23 minutes of training on 2 CPU cores (plus about 8 minutes
+# to simulate the 180 scans once; they are cached in synthetic_dir).
 # Seeds 0-159 train, 160-179 validate; evaluate on seeds from 1000 on, which training never sees:
 #   python -m tenext.data.synthetic --out runs/heldout --seeds 1000:1020
 #   python -m tenext.evaluate --weights runs/sim/best.pt runs/heldout --label-map synthetic
@@ -18,6 +19,6 @@ optim:
   lr: 0.001
   weight_decay: 0.05
   batch_size: 4
-  epochs: 12
-  t0_epochs: 12
-  patience: 5
+  epochs: 30
+  t0_epochs: 30
+  patience: 8
