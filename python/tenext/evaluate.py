@@ -44,7 +44,7 @@ def _predict_fn(args: argparse.Namespace):  # noqa: ANN202 - returns (callable, 
 
 def evaluate_scans(scans, predict, threshold: float | None, crop: tuple[float, float] | None):  # noqa: ANN001, ANN201
     """Pool histograms over ``scans``; return (histogram, per-scan rows)."""
-    from tenext.training.loop import crop_scan
+    from tenext.data import crop_scan
     from tenext.training.metrics import ScoreHistogram
 
     pooled = ScoreHistogram()

@@ -23,7 +23,7 @@ from tenext._yaml import read_yaml_mapping
 from tenext.data.io import ScanFileError, read_kitti_bin, read_label
 from tenext.data.labels import LabelMap, load_label_map
 
-__all__ = ["LidarScans", "Scan", "ScanRecord", "find_scans", "read_split"]
+__all__ = ["LidarScans", "Scan", "ScanRecord", "crop_scan", "find_scans", "read_split"]
 
 _SEQ_PREFIX = re.compile(r"^seq(\d+)[_-]")
 
@@ -176,3 +176,16 @@ class LidarScans:
         if bad.any():
             raise ScanFileError(f"{rec.bin_path}: {int(bad.sum())} points have NaN/Inf coordinates")
         return Scan(pts, labels, rec)
+
+
+def crop_scan(scan: Scan, crop_min: float, crop_max: float) -> Scan:
+    """Keep points whose horizontal range lies in ``[crop_min, crop_max]`` (0 disables a bound)."""
+    if crop_min <= 0 and crop_max <= 0:
+        return scan
+    r = np.hypot(scan.points[:, 0], scan.points[:, 1])
+    keep = np.ones(r.shape[0], dtype=bool)
+    if crop_min > 0:
+        keep &= r >= crop_min
+    if crop_max > 0:
+        keep &= r <= crop_max
+    return Scan(scan.points[keep], None if scan.labels is None else scan.labels[keep], scan.record)

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 
 import tenext
-from tenext.data import Augment, LidarScans, Scan, collate, find_scans
+from tenext.data import Augment, LidarScans, Scan, collate, crop_scan, find_scans
 from tenext.data.synthetic import Sensor, write_scan
 from tenext.models import create_model
 from tenext.training.checkpoint import load_checkpoint, save_checkpoint
@@ -32,7 +32,7 @@ from tenext.training.config import TrainConfig, config_to_yaml
 from tenext.training.metrics import ScoreHistogram
 from tenext.training.schedule import WarmRestarts
 
-__all__ = ["TrainResult", "crop_scan", "point_logits", "train"]
+__all__ = ["TrainResult", "point_logits", "train"]
 
 
 @dataclass
@@ -94,19 +94,6 @@ class _Progress:
         if self.enabled:
             sys.stderr.write("\n")
             sys.stderr.flush()
-
-
-def crop_scan(scan: Scan, crop_min: float, crop_max: float) -> Scan:
-    """Keep points whose horizontal range lies in ``[crop_min, crop_max]`` (0 disables a bound)."""
-    if crop_min <= 0 and crop_max <= 0:
-        return scan
-    r = np.hypot(scan.points[:, 0], scan.points[:, 1])
-    keep = np.ones(r.shape[0], dtype=bool)
-    if crop_min > 0:
-        keep &= r >= crop_min
-    if crop_max > 0:
-        keep &= r <= crop_max
-    return Scan(scan.points[keep], None if scan.labels is None else scan.labels[keep], scan.record)
 
 
 def point_logits(model: torch.nn.Module, scans: list[Scan], voxel_size: float) -> tuple[torch.Tensor, torch.Tensor | None]:
