@@ -26,4 +26,4 @@ bench:
 	$(PYTHON) benches/bench_engine.py
 
 demo:
-	$(PYTHON) -m tenext.demo
+	$(PYTHON) -m tenext.infer --demo --out tenext-out

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import tenext
 import torch
-from tenext._scan import demo_scan
+from tenext.data.synthetic import Sensor, generate_scan
 from tenext.sparse.conv import MapTensors, get_conv_backend, sparse_conv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def table(title: str, header: list[str], rows: list[list[str]]) -> None:
 
 # --------------------------------------------------------------------------- inputs
 def load_inputs() -> dict[str, np.ndarray]:
-    scans = {"simulated 64-beam": demo_scan()[:, :3].copy()}
+    scans = {"simulated 64-beam": generate_scan(0, Sensor(columns=2048))[0][:, :3].copy()}
     if REAL_SCAN.exists():
         scans["real KITTI seq00"] = np.fromfile(REAL_SCAN, dtype=np.float32).reshape(-1, 4)[:, :3].copy()
     return scans

@@ -23,23 +23,18 @@ __all__ = ["evaluate_scans", "main"]
 
 
 def _predict_fn(args: argparse.Namespace):  # noqa: ANN202 - returns (callable, threshold, name)
+    from tenext.infer import predict
+
     if args.model == "geometric":
         from tenext.models.geometric import GeometricBaseline
 
         g = GeometricBaseline()
-        return (lambda pts: g.predict(pts)), 0.5, "geometric baseline"
-    import tenext
+        return (lambda pts: predict(pts, g, voxel_size=args.voxel_size)), 0.5, "geometric baseline"
     from tenext.models import load_default, load_model
 
     model = load_model(args.weights) if args.weights else load_default()
-
-    def run(pts: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            x = tenext.SparseTensor.from_points([pts[:, :3]], args.voxel_size)
-            logits = model(x).feats[:, 0]
-            return torch.sigmoid(logits).numpy()[x.point_inverse]
-
-    return run, float(model.threshold), f"{args.weights or 'shipped weights'}"
+    return (lambda pts: predict(pts, model, voxel_size=args.voxel_size)), float(model.threshold), \
+        f"{args.weights or 'shipped weights'}"
 
 
 def evaluate_scans(scans, predict, threshold: float | None, crop: tuple[float, float] | None):  # noqa: ANN001, ANN201

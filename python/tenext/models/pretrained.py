@@ -35,7 +35,7 @@ def load_model(path: str | Path) -> torch.nn.Module:
     return model.eval()
 
 
-def load_default(kind: str = "real") -> torch.nn.Module:
+def load_default(kind: str | None = None) -> torch.nn.Module:
     """The TE-NeXt weights shipped with the package, in eval mode, with ``.threshold``.
 
     Parameters
@@ -43,7 +43,10 @@ def load_default(kind: str = "real") -> torch.nn.Module:
     kind
         ``"real"``: trained on simulated scans plus real SemanticKITTI / RELLIS-3D frames
         (CC BY-NC-SA 3.0, non-commercial); ``"sim"``: simulator only (the code's MIT licence).
+        None: ``"real"`` when this build ships it, else ``"sim"``.
     """
+    if kind is None:
+        kind = "real" if (WEIGHTS_DIR / _DEFAULT_FILES["real"]).exists() else "sim"
     if kind not in _DEFAULT_FILES:
         raise ValueError(f"kind must be one of {sorted(_DEFAULT_FILES)}, got {kind!r}")
     path = WEIGHTS_DIR / _DEFAULT_FILES[kind]

@@ -31,6 +31,7 @@ from torch.autograd.function import once_differentiable
 
 from tenext import _core
 from tenext.sparse import ops as _ops
+from tenext.sparse._timing import timed_map_build
 from tenext.sparse.ops import KernelMap, indices_to_torch
 
 __all__ = ["MapTensors", "get_conv_backend", "set_conv_backend", "sparse_conv"]
@@ -81,6 +82,7 @@ class MapTensors:
     """Number of input rows (needed by the fused path; ``None``: not known)."""
     _pairs_i32: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _plan: _core.ConvPlan | None = field(default=None, repr=False)
+    _device_idx: dict[str, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
 
     @classmethod
     def from_map(cls, kmap: KernelMap, n_out: int, n_in: int | None = None) -> MapTensors:
@@ -98,9 +100,19 @@ class MapTensors:
             else:
                 in_idx, out_idx = self.in_idx.numpy(), self.out_idx.numpy()
                 ptr = np.asarray(self.offset_ptr, dtype=np.int64)
-            self._plan = _ops.conv_plan(in_idx, out_idx, ptr, n_in, self.n_out)
+            with timed_map_build():
+                self._plan = _ops.conv_plan(in_idx, out_idx, ptr, n_in, self.n_out)
             self._pairs_i32 = None  # the plan holds its own copy
         return self._plan
+
+    def indices_on(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(in_idx, out_idx)`` on ``device`` (copied once per device: maps are built on the CPU)."""
+        if device.type == "cpu":
+            return self.in_idx, self.out_idx
+        cached = self._device_idx.get(str(device))
+        if cached is None:
+            cached = self._device_idx[str(device)] = (self.in_idx.to(device), self.out_idx.to(device))
+        return cached
 
     @property
     def n_pairs(self) -> int:
@@ -123,8 +135,9 @@ class _GatherGemmScatter(torch.autograd.Function):
     def forward(ctx, feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> torch.Tensor:  # noqa: ANN001
         out = feats.new_zeros((m.n_out, weight.shape[2]))
         if m.n_pairs:
-            gathered = feats.index_select(0, m.in_idx)
-            out.index_add_(0, m.out_idx, _gemm_per_offset(gathered, weight, m, transpose=False))
+            in_idx, out_idx = m.indices_on(feats.device)
+            gathered = feats.index_select(0, in_idx)
+            out.index_add_(0, out_idx, _gemm_per_offset(gathered, weight, m, transpose=False))
         ctx.save_for_backward(feats, weight)
         ctx.map = m
         return out
@@ -141,12 +154,13 @@ class _GatherGemmScatter(torch.autograd.Function):
                 grad_weight = torch.zeros_like(weight)
             return grad_feats, grad_weight, None
         grad_out = grad_out.contiguous()
-        g = grad_out.index_select(0, m.out_idx)
+        in_idx, out_idx = m.indices_on(feats.device)
+        g = grad_out.index_select(0, out_idx)
         if ctx.needs_input_grad[0]:
             grad_feats = torch.zeros_like(feats)
-            grad_feats.index_add_(0, m.in_idx, _gemm_per_offset(g, weight, m, transpose=True))
+            grad_feats.index_add_(0, in_idx, _gemm_per_offset(g, weight, m, transpose=True))
         if ctx.needs_input_grad[1]:
-            x = feats.index_select(0, m.in_idx)
+            x = feats.index_select(0, in_idx)
             grad_weight = torch.zeros_like(weight)
             for k, lo, hi in m.active:
                 torch.mm(x[lo:hi].t(), g[lo:hi], out=grad_weight[k])

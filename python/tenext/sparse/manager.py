@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from tenext.sparse import ops
+from tenext.sparse._timing import timed_map_build
 from tenext.sparse.conv import MapTensors
 
 __all__ = ["CoordinateManager"]
@@ -54,7 +55,8 @@ class CoordinateManager:
         """Create (once) the coordinates at ``stride * factor`` from those at ``stride``; return the new stride."""
         target = stride * factor
         if target not in self._coords:
-            coarse, _ = ops.downsample(self._coords[stride], factor, tensor_stride=stride)
+            with timed_map_build():
+                coarse, _ = ops.downsample(self._coords[stride], factor, tensor_stride=stride)
             self._coords[target] = coarse
         return target
 
@@ -65,10 +67,12 @@ class CoordinateManager:
         if m is None:
             a, b = self._coords[in_stride], self._coords[out_stride]
             unit = out_stride if transposed else in_stride
-            km = ops.kernel_map(
-                a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation, transposed=transposed
-            )
-            m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
+            with timed_map_build():
+                km = ops.kernel_map(
+                    a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation,
+                    transposed=transposed,
+                )
+                m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
         return m
 
     def clear_maps(self) -> None:

@@ -60,6 +60,8 @@ class ModelConfig:
 
     name: str = "tenext"
     overrides: dict[str, Any] = field(default_factory=dict)
+    init: str = ""
+    """A checkpoint whose model weights start this run (fine-tuning); optimizer and schedule start fresh."""
 
 
 @dataclass(frozen=True)

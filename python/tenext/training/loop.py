@@ -27,7 +27,7 @@ import tenext
 from tenext.data import Augment, LidarScans, Scan, collate, crop_scan, find_scans
 from tenext.data.synthetic import Sensor, write_scan
 from tenext.models import create_model
-from tenext.training.checkpoint import load_checkpoint, save_checkpoint
+from tenext.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tenext.training.config import TrainConfig, config_to_yaml
 from tenext.training.metrics import ScoreHistogram
 from tenext.training.schedule import WarmRestarts
@@ -221,6 +221,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Any = print, progress:
 
     torch.manual_seed(cfg.seed)
     model = create_model(cfg.model.name, **cfg.model.overrides)
+    if cfg.model.init:
+        _load_init_weights(model, cfg.model.init)
+        say(f"initialised from {cfg.model.init}")
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
     sched = WarmRestarts(opt, cfg.optim.t0_epochs, cfg.optim.warmup_epochs)
@@ -312,6 +315,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Any = print, progress:
             say(f"early stop: validation F1 did not improve for {bad_epochs} epochs")
             break
     return TrainResult(best_f1, best_threshold, epoch + 1, stopped_early, out)
+
+
+def _load_init_weights(model: torch.nn.Module, path: str) -> None:
+    """Start from another run's weights (fp16 shipped weights are widened); a mismatch names the file."""
+    state = load_checkpoint(path, required=("model",))
+    weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: does not match model {type(model).__name__} ({str(e).splitlines()[0]})") from None
 
 
 def _maybe_inject_kill(iterations_done: int) -> None:

@@ -1,0 +1,158 @@
+"""Point clouds in the formats robotics users have, each read with a maintained library.
+
+=================  ==========================================================================
+``.bin``           KITTI float32 x, y, z, intensity (`tenext.data.io.read_kitti_bin`)
+``.npy`` ``.npz``  an ``(N, 3+)`` float array (``.npz``: key ``points``, else ``xyz``, else the only array)
+``.pcd``           ascii, binary and binary_compressed, via ``pypcd4``
+``.ply``           ascii or binary vertex x, y, z, via ``plyfile``
+``.las`` ``.laz``  via ``laspy`` (``lazrs`` decompresses ``.laz``); scaled coordinates
+``.bag`` / folder  ROS 1 / ROS 2 bags, PointCloud2 on a topic (`tenext.data.pointcloud2`)
+=================  ==========================================================================
+
+`read_clouds` yields one `Cloud` per scan: a bag holds many. Every failure is a `ScanFileError`
+whose message starts with the file's path.
+"""
+
+from __future__ import annotations
+
+import glob
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tenext.data.io import ScanFileError, read_kitti_bin
+from tenext.data.pointcloud2 import is_bag, read_bag_clouds
+
+__all__ = ["FILE_SUFFIXES", "Cloud", "expand_inputs", "read_cloud_file", "read_clouds"]
+
+FILE_SUFFIXES = (".bin", ".npy", ".npz", ".pcd", ".ply", ".las", ".laz", ".bag")
+
+
+@dataclass
+class Cloud:
+    """One scan: points ``(N, 3+)`` (float32 or float64; column 3, when present, is intensity), where it came from."""
+
+    points: np.ndarray
+    path: Path
+    name: str
+    """Output stem: the file's stem, plus ``_NNNNNN`` for the message index inside a bag."""
+    frame_id: str = ""
+
+
+def _npy(path: Path) -> np.ndarray:
+    try:
+        obj = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise ScanFileError(f"{path}: not a readable NumPy file ({e})".splitlines()[0]) from None
+    if isinstance(obj, np.lib.npyio.NpzFile):
+        with obj:
+            keys = list(obj.keys())
+            key = next((k for k in ("points", "xyz") if k in keys), keys[0] if len(keys) == 1 else None)
+            if key is None:
+                raise ScanFileError(f"{path}: .npz has arrays {keys}; expected one named 'points' or 'xyz'")
+            obj = obj[key]
+    return obj
+
+
+def _pcd(path: Path) -> np.ndarray:
+    from pypcd4 import PointCloud
+
+    try:
+        pc = PointCloud.from_path(path)
+    except Exception as e:  # noqa: BLE001 - pypcd4 raises many types for malformed headers and bodies
+        raise ScanFileError(f"{path}: not a readable PCD file ({type(e).__name__}: {e})".splitlines()[0]) from None
+    missing = [f for f in ("x", "y", "z") if f not in pc.fields]
+    if missing:
+        raise ScanFileError(f"{path}: PCD has no {', '.join(missing)} field (fields: {', '.join(pc.fields)})")
+    cols = ["x", "y", "z"] + (["intensity"] if "intensity" in pc.fields else [])
+    return np.asarray(pc.numpy(cols), dtype=np.float64)
+
+
+def _ply(path: Path) -> np.ndarray:
+    from plyfile import PlyData
+
+    try:
+        ply = PlyData.read(str(path))
+        vertex = ply["vertex"]
+        names = vertex.data.dtype.names or ()
+        missing = [f for f in ("x", "y", "z") if f not in names]
+        if missing:
+            raise ScanFileError(f"{path}: PLY vertices have no {', '.join(missing)} property")
+        cols = [vertex[f] for f in ("x", "y", "z")] + ([vertex["intensity"]] if "intensity" in names else [])
+    except ScanFileError:
+        raise
+    except Exception as e:  # noqa: BLE001 - plyfile raises many types for malformed files
+        raise ScanFileError(f"{path}: not a readable PLY file ({type(e).__name__}: {e})".splitlines()[0]) from None
+    return np.stack([np.asarray(c, dtype=np.float64) for c in cols], axis=1)
+
+
+def _las(path: Path) -> np.ndarray:
+    import laspy
+
+    try:
+        las = laspy.read(str(path))
+    except Exception as e:  # noqa: BLE001 - laspy raises many types (and needs lazrs for .laz)
+        raise ScanFileError(f"{path}: not a readable LAS/LAZ file ({type(e).__name__}: {e})".splitlines()[0]) from None
+    cols = [np.asarray(las.x), np.asarray(las.y), np.asarray(las.z), np.asarray(las.intensity, dtype=np.float64)]
+    return np.stack(cols, axis=1).astype(np.float64)
+
+
+_READERS = {".bin": read_kitti_bin, ".npy": _npy, ".npz": _npy, ".pcd": _pcd, ".ply": _ply, ".las": _las, ".laz": _las}
+
+
+def read_cloud_file(path: str | Path) -> np.ndarray:
+    """The points of one single-scan file (any suffix of `FILE_SUFFIXES` but ``.bag``), checked for shape and dtype."""
+    p = Path(path)
+    reader = _READERS.get(p.suffix.lower())
+    if reader is None:
+        known = ", ".join(FILE_SUFFIXES)
+        raise ScanFileError(f"{p}: unknown point-cloud format {p.suffix!r} (known: {known}, ROS 2 bag folders)")
+    if not p.is_file():
+        raise ScanFileError(f"{p}: no such file")
+    if p.stat().st_size == 0:
+        raise ScanFileError(f"{p}: empty file")
+    pts = np.asarray(reader(p))
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ScanFileError(f"{p}: expected points of shape (N, 3+), got {pts.shape}")
+    if pts.dtype.kind != "f":
+        raise ScanFileError(f"{p}: expected float coordinates, got {pts.dtype}")
+    return pts
+
+
+def read_clouds(path: str | Path, *, topic: str | None = None, target_frame: str | None = None) -> Iterator[Cloud]:
+    """Every scan in ``path``: one for a file, one per PointCloud2 message for a bag."""
+    p = Path(path)
+    if is_bag(p):
+        for c in read_bag_clouds(p, topic, target_frame):
+            yield Cloud(c.points, p, f"{p.stem}_{c.index:06d}", c.frame_id)
+    else:
+        yield Cloud(read_cloud_file(p), p, p.stem)
+
+
+def expand_inputs(inputs: Sequence[str | Path]) -> list[Path]:
+    """Files, folders (every known file inside, recursively, sorted; ROS 2 bag folders kept whole) and globs.
+
+    Raises `ScanFileError` for a path that matches nothing. ``.label`` files and bag storage files
+    inside a bag folder are not inputs.
+    """
+    out: list[Path] = []
+    for item in inputs:
+        s = str(item)
+        matches = [Path(m) for m in sorted(glob.glob(s, recursive=True))] if glob.has_magic(s) else [Path(s)]
+        if not matches:
+            raise ScanFileError(f"{s}: no file matches this pattern")
+        for p in matches:
+            if p.is_dir() and not is_bag(p):
+                bags = sorted(q.parent for q in p.rglob("metadata.yaml") if is_bag(q.parent))
+                files = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in FILE_SUFFIXES
+                               and not any(b in q.parents for b in bags))
+                if not files and not bags:
+                    raise ScanFileError(f"{p}: no point-cloud files in this folder")
+                out.extend(sorted(files + bags))
+            elif p.exists() or glob.has_magic(s):
+                out.append(p)
+            else:
+                raise ScanFileError(f"{p}: no such file or folder")
+    return out
