@@ -1,6 +1,8 @@
 """tenext: Rust-accelerated 3-D sparse convolutions on CPU PyTorch.
 
-Users import this package; the compiled module ``tenext._core`` is private.
+Users import this package; the compiled module ``tenext._core`` is private. Submodules load on
+first use (PEP 562), so the parts that need no torch (``tenext.nav``, ``tenext.data.synthetic``,
+the readers) import without it.
 
 Examples
 --------
@@ -13,22 +15,54 @@ Examples
 
 from __future__ import annotations
 
-import torch as _torch
+import importlib
+import os as _os
+from typing import Any
 
-from tenext import _core, nn, ops
+from tenext import _core
 from tenext.exceptions import TenextError
-from tenext.sparse.tensor import SparseTensor, cat
 
 __all__ = ["SparseTensor", "TenextError", "__version__", "build_info", "cat", "get_num_threads", "nn", "ops",
            "set_num_threads"]
 
 __version__ = "0.1.0"
 
+_ATTRS = {"SparseTensor": "tenext.sparse.tensor", "cat": "tenext.sparse.tensor"}
+_SUBMODULES = {"nn", "ops", "sparse", "models", "data", "infer", "nav", "viz", "training", "evaluate", "train"}
+_threads_synced = False
+
+
+def _sync_threads_with_torch() -> None:
+    """The core's pool follows torch's thread count unless the user set it (TENEXT_NUM_THREADS also works)."""
+    global _threads_synced
+    if not _threads_synced:
+        _threads_synced = True
+        if "TENEXT_NUM_THREADS" not in _os.environ:
+            import torch
+
+            _core.set_num_threads(max(1, torch.get_num_threads()))
+
+
+def __getattr__(name: str) -> Any:
+    if name in _ATTRS:
+        _sync_threads_with_torch()
+        value = getattr(importlib.import_module(_ATTRS[name]), name)
+    elif name in _SUBMODULES:
+        if name not in ("nav", "data"):
+            _sync_threads_with_torch()
+        value = importlib.import_module(f"tenext.{name}")
+    else:
+        raise AttributeError(f"module 'tenext' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
 
 def set_num_threads(n: int) -> None:
     """Set the number of threads of tenext's Rust core (1 = sequential). Torch's own pool is separate."""
+    global _threads_synced
     if int(n) < 1:
         raise ValueError(f"the number of threads must be >= 1, got {n}")
+    _threads_synced = True  # an explicit choice wins over the torch default
     _core.set_num_threads(int(n))
 
 
@@ -40,10 +74,3 @@ def get_num_threads() -> int:
 def build_info() -> dict[str, object]:
     """How the core was built: profile (release / debug), the dispatched instruction set, threads."""
     return dict(_core.build_info())
-
-
-# The core's pool follows torch's thread count unless the user sets it (TENEXT_NUM_THREADS also works).
-import os as _os  # noqa: E402
-
-if "TENEXT_NUM_THREADS" not in _os.environ:
-    _core.set_num_threads(max(1, _torch.get_num_threads()))
