@@ -6,7 +6,8 @@
 # Epoch and threshold come from 20 simulated validation scans (seeds 160-179) that no training
 # run has seen, so no real frame is used twice. Run from the repository root with ../shared beside it:
 #   python -m tenext.train --config configs/real.yaml
-#   python -m tenext.training.export runs/real/best.pt python/tenext/weights/tenext_kitti_rellis_sim.pt
+#   python -m tenext.training.export runs/real/last.pt python/tenext/weights/tenext_kitti_rellis_sim.pt
+# (the final epoch of the fixed 20-epoch budget is shipped; best.pt would pick by simulated validation F1)
 out_dir: runs/real
 seed: 0
 threads: 2
