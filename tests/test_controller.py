@@ -391,10 +391,15 @@ def test_follow_path_step_cap_and_trivial_cases():
 # ---------------------------------------------------------------- no torch in navigation
 
 
+def _imports_only_core(node: ast.AST) -> bool:
+    return isinstance(node, ast.ImportFrom) and all(alias.name == "_core" for alias in node.names)
+
+
 def test_nav_sources_import_only_numpy_and_the_standard_library():
-    # tenext/__init__.py imports torch, so importing tenext.nav in a normal process loads it anyway;
-    # what we can guarantee is that nothing under tenext.nav asks for torch or for another tenext module.
+    # Nothing under tenext.nav asks for torch: besides numpy it may use the compiled core and the
+    # torch-free data modules (the simulator and label maps, which tests/test_imports.py loads with torch blocked).
     allowed = set(sys.stdlib_module_names) | {"numpy"}
+    allowed_tenext = ("tenext.nav", "tenext._core", "tenext._atomic", "tenext.data.synthetic", "tenext.data.labels")
     sources = sorted(NAV_DIR.glob("*.py"))
     assert {p.name for p in sources} >= {"__init__.py", "controller.py"}
     for path in sources:
@@ -407,7 +412,8 @@ def test_nav_sources_import_only_numpy_and_the_standard_library():
                 continue
             for name in names:
                 top = name.split(".")[0]
-                assert top in allowed or name.startswith("tenext.nav"), f"{path.name} imports {name}"
+                ok = top in allowed or name.startswith(allowed_tenext) or (name == "tenext" and _imports_only_core(node))
+                assert ok, f"{path.name} imports {name}"
 
 
 def test_nav_imports_with_torch_blocked():

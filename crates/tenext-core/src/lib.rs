@@ -9,6 +9,9 @@
 //!   transposed sparse convolutions;
 //! - [`ConvPlan`]: the fused sparse convolution (forward and both gradients) over a kernel map,
 //!   with runtime-dispatched SIMD kernels ([`simd_isa`]);
+//! - [`KdTree`]: a k-d tree over 2-D / 3-D points with batched k-nearest, radius, nearest-distance,
+//!   disc and swept-disc collision queries, and [`Support`], the height of traversable ground;
+//! - [`plan_rrt`]: seeded RRT / RRT* over (x, y) with disc collision and support checks;
 //! - [`set_num_threads`]: the size of the crate's own thread pool (fork-safe).
 //!
 //! Coordinates are `[b, x, y, z]` rows in voxel units of the finest grid (MinkowskiEngine's
@@ -30,11 +33,13 @@ mod error;
 mod kernel_map;
 mod key;
 mod parallel;
+mod rrt;
 // The one exception to `deny(unsafe_code)`: calling `#[target_feature]` functions (AVX2 / AVX-512
 // kernels) is `unsafe`, made sound by runtime feature detection there (see simd/mod.rs).
 #[allow(unsafe_code)]
 mod simd;
 mod sort;
+mod spatial;
 mod voxelize;
 
 #[cfg(any(test, feature = "test-utils"))]
@@ -46,5 +51,9 @@ pub use error::{Error, Result};
 pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_num_threads};
+pub use rrt::{plan_rrt, RrtParams, RrtResult};
 pub use simd::{simd_isa, Isa};
+pub use spatial::{
+    disc_free, disc_free_batch, segment_free, segment_free_batch, KdTree, Knn, Support, SupportParams, LEAF_SIZE, SPATIAL_COORD_LIMIT,
+};
 pub use voxelize::{voxelize, voxelize_with_params, Scalar, VoxelizeParams, Voxels};

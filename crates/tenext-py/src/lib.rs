@@ -5,6 +5,7 @@ mod convert;
 mod error;
 mod ops;
 mod runtime;
+mod spatial;
 
 use pyo3::prelude::*;
 
@@ -16,6 +17,8 @@ mod _core {
     use crate::conv::PyConvPlan;
     #[pymodule_export]
     use crate::runtime::{build_info, get_num_threads, set_num_threads};
+    #[pymodule_export]
+    use crate::spatial::{plan_rrt, PyKdTree, PySupport};
     #[pymodule_export]
     use crate::error::TenextError;
 

@@ -1,0 +1,112 @@
+"""What the planner sees: obstacle points and supporting ground points from classified scans (DESIGN.md section 7).
+
+Obstacles are the non-traversable points projected to xy (optionally only those within a height band
+above the local ground); support comes from the traversable points. Scans taken at different poses
+are merged in the world frame, so space the robot has seen stays known after it drives on.
+Unknown space (no support) is never free. Uses only numpy and the Rust core: no torch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tenext import _core
+
+__all__ = ["TraversabilityMap", "to_world"]
+
+
+def to_world(points_local: np.ndarray, pose: tuple[float, float, float], sensor_z: float) -> np.ndarray:
+    """Sensor-frame points (x forward, z up, origin at the sensor) to the world frame of a pose (x, y, yaw)."""
+    x0, y0, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.asarray(points_local, dtype=np.float64)[:, :3]
+    return np.column_stack([x0 + c * p[:, 0] - s * p[:, 1], y0 + s * p[:, 0] + c * p[:, 1], sensor_z + p[:, 2]])
+
+
+@dataclass
+class TraversabilityMap:
+    """Accumulated classified points in the world frame, with the Rust structures the planner queries.
+
+    Args:
+        threshold: probability at or above which a point is traversable.
+        height_band: ``(zmin, zmax)`` metres above the local ground; non-traversable points outside
+            it (overhanging canopy, say) are not obstacles. None: every non-traversable point is one.
+    """
+
+    threshold: float = 0.5
+    height_band: tuple[float, float] | None = None
+    obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    traversable_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sensor_xy: tuple[float, float] = (0.0, 0.0)
+    _tree: object | None = field(default=None, repr=False)
+    _support: object | None = field(default=None, repr=False)
+
+    def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float]) -> None:
+        """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``."""
+        p = np.asarray(points_world, dtype=np.float64)[:, :3]
+        prob = np.asarray(probabilities)
+        ok = np.isfinite(prob) & np.isfinite(p).all(axis=1)
+        trav = ok & (prob >= self.threshold)
+        self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
+        self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
+        self._support = None
+        obstacles = p[ok & ~trav]
+        if self.height_band is not None and obstacles.shape[0]:
+            ground = self.support().query(np.ascontiguousarray(obstacles[:, :2]))
+            height = obstacles[:, 2] - ground
+            lo, hi = self.height_band
+            keep = np.isnan(height) | ((height >= lo) & (height <= hi))  # no ground known: stay an obstacle
+            obstacles = obstacles[keep]
+        self.obstacles_xy = np.vstack([self.obstacles_xy, obstacles[:, :2]])
+        self._tree = None
+
+    def add_blind_zone(self, xy: tuple[float, float], *, spacing: float = 0.25, max_radius: float = 6.0) -> float:
+        """Mark the sensor's blind zone around the robot at ``xy`` as supported ground; return its radius.
+
+        A spinning LiDAR never sees the ground right around itself (a 64-beam sensor at 1.73 m with a
+        -24.8 degree lowest beam misses the first 3.7 m), yet the robot stands there. The zone reaches
+        to the nearest traversable return (plus half a metre, at most ``max_radius``) at the median
+        height of the returns within 2 m of that ring; obstacles inside it still count.
+        """
+        if self.traversable_xyz.shape[0] == 0:
+            return 0.0
+        d = np.hypot(self.traversable_xyz[:, 0] - xy[0], self.traversable_xyz[:, 1] - xy[1])
+        inner = float(d.min())
+        radius = min(max_radius, inner + 0.5)
+        ring = self.traversable_xyz[d <= inner + 2.0, 2]
+        g = np.arange(-radius, radius + 1e-9, spacing)
+        gx, gy = np.meshgrid(g, g, indexing="ij")
+        keep = np.hypot(gx, gy) <= radius
+        fill = np.column_stack([gx[keep] + xy[0], gy[keep] + xy[1], np.full(int(keep.sum()), float(np.median(ring)))])
+        self.traversable_xyz = np.vstack([self.traversable_xyz, fill])
+        self._support = None
+        return radius
+
+    def add_obstacle_points(self, xy: np.ndarray) -> None:
+        """Add known obstacle points (e.g. from another sensor) in xy."""
+        self.obstacles_xy = np.vstack([self.obstacles_xy, np.asarray(xy, dtype=np.float64).reshape(-1, 2)])
+        self._tree = None
+
+    def obstacle_tree(self) -> _core.KdTree:
+        """The 2-D k-d tree over the obstacle points (rebuilt after new points)."""
+        if self._tree is None:
+            self._tree = _core.KdTree(np.ascontiguousarray(self.obstacles_xy))
+        return self._tree  # type: ignore[return-value]
+
+    def support(self) -> _core.Support:
+        """The support structure over the traversable points (ring spacing measured from the last sensor pose)."""
+        if self._support is None:
+            self._support = _core.Support(np.ascontiguousarray(self.traversable_xyz), origin=self.sensor_xy)
+        return self._support  # type: ignore[return-value]
+
+    def path_free(self, path_xy: np.ndarray, radius: float) -> bool:
+        """Whether every segment of ``path_xy`` is clear of obstacles by ``radius`` and every vertex is supported."""
+        p = np.ascontiguousarray(np.asarray(path_xy, dtype=np.float64)[:, :2])
+        if p.shape[0] < 2:
+            return True
+        free = self.obstacle_tree().segment_free(np.ascontiguousarray(p[:-1]), np.ascontiguousarray(p[1:]), radius)
+        supported = ~np.isnan(self.support().query(p))
+        return bool(np.all(free) and np.all(supported))
