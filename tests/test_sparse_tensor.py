@@ -247,3 +247,18 @@ def test_build_info():
     assert info["profile"] in ("release", "debug")
     assert isinstance(info["dispatched_isa"], str) and info["dispatched_isa"]
     assert info["num_threads"] == tenext.get_num_threads()
+
+
+@pytest.mark.parametrize("kernel", [2, 3])
+def test_transposed_map_reused_from_the_down_map_equals_a_fresh_search(kernel: int) -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-4, 4, (3000, 3)).astype(np.float32)
+    x = tenext.SparseTensor.from_points([pts], 0.2)
+    mgr = x.manager
+    coarse = mgr.downsampled(1, 2)
+    mgr.kernel_map(1, coarse, kernel, 1, False)  # the encoder's down map
+    derived = mgr.kernel_map(coarse, 1, kernel, 1, True)
+    fresh = tenext.ops.kernel_map(mgr.coords(coarse), mgr.coords(1), kernel, tensor_stride=1, transposed=True)
+    np.testing.assert_array_equal(derived.pairs_in, fresh.in_idx)
+    np.testing.assert_array_equal(derived.pairs_out, fresh.out_idx)
+    assert derived.offset_ptr == [int(v) for v in fresh.offset_ptr]

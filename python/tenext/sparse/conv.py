@@ -70,39 +70,51 @@ def get_conv_backend() -> str:
 
 @dataclass
 class MapTensors:
-    """A kernel map converted once for torch: int64 index tensors and the per-offset slices in use."""
+    """A kernel map ready for both conv backends: the core's int32 pairs, the per-offset slices in use,
+    the fused kernels' plan and (built only if the torch backend runs) int64 index tensors."""
 
-    in_idx: torch.Tensor
-    out_idx: torch.Tensor
+    pairs_in: np.ndarray
+    """int32 input row of every pair, grouped by offset."""
+    pairs_out: np.ndarray
+    """int32 output row of every pair."""
     offset_ptr: list[int]
     n_out: int
     active: list[tuple[int, int, int]] = field(default_factory=list)
     """(offset k, first pair, end pair) for every offset with at least one pair."""
     n_in: int | None = None
     """Number of input rows (needed by the fused path; ``None``: not known)."""
-    _pairs_i32: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    _torch_idx: tuple[torch.Tensor, torch.Tensor] | None = field(default=None, repr=False)
     _plan: _core.ConvPlan | None = field(default=None, repr=False)
     _device_idx: dict[str, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
 
     @classmethod
     def from_map(cls, kmap: KernelMap, n_out: int, n_in: int | None = None) -> MapTensors:
-        """Convert a `KernelMap` from the core (``n_in``: rows of the input set, for the fused path)."""
+        """Wrap a `KernelMap` from the core (``n_in``: rows of the input set, for the fused path)."""
         ptr = [int(v) for v in kmap.offset_ptr]
         active = [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
-        pairs = (kmap.in_idx, kmap.out_idx, np.asarray(kmap.offset_ptr, dtype=np.int64))
-        return cls(indices_to_torch(kmap.in_idx), indices_to_torch(kmap.out_idx), ptr, n_out, active, n_in, pairs)
+        return cls(kmap.in_idx, kmap.out_idx, ptr, n_out, active, n_in)
+
+    def _indices(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self._torch_idx is None:  # inference on the fused path never needs these (2 x 8 B per pair)
+            self._torch_idx = (indices_to_torch(self.pairs_in), indices_to_torch(self.pairs_out))
+        return self._torch_idx
+
+    @property
+    def in_idx(self) -> torch.Tensor:
+        """int64 input rows (for torch's index ops), converted on first use."""
+        return self._indices()[0]
+
+    @property
+    def out_idx(self) -> torch.Tensor:
+        """int64 output rows (for torch's index ops), converted on first use."""
+        return self._indices()[1]
 
     def plan(self, n_in: int) -> _core.ConvPlan:
         """The fused kernels' plan of this map, built on first use and cached."""
         if self._plan is None or self._plan.n_in != n_in:
-            if self._pairs_i32 is not None:
-                in_idx, out_idx, ptr = self._pairs_i32
-            else:
-                in_idx, out_idx = self.in_idx.numpy(), self.out_idx.numpy()
-                ptr = np.asarray(self.offset_ptr, dtype=np.int64)
+            ptr = np.asarray(self.offset_ptr, dtype=np.int64)
             with timed_map_build():
-                self._plan = _ops.conv_plan(in_idx, out_idx, ptr, n_in, self.n_out)
-            self._pairs_i32 = None  # the plan holds its own copy
+                self._plan = _ops.conv_plan(self.pairs_in, self.pairs_out, ptr, n_in, self.n_out)
         return self._plan
 
     def indices_on(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -117,7 +129,7 @@ class MapTensors:
     @property
     def n_pairs(self) -> int:
         """Number of (input, output) pairs."""
-        return int(self.in_idx.shape[0])
+        return int(self.pairs_in.shape[0])
 
 
 def _gemm_per_offset(rows: torch.Tensor, weight: torch.Tensor, m: MapTensors, transpose: bool) -> torch.Tensor:

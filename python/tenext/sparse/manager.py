@@ -61,20 +61,41 @@ class CoordinateManager:
         return target
 
     def kernel_map(self, in_stride: int, out_stride: int, kernel_size: int, dilation: int, transposed: bool) -> MapTensors:
-        """The cached map from the set at ``in_stride`` to the set at ``out_stride``."""
+        """The cached map from the set at ``in_stride`` to the set at ``out_stride``.
+
+        A transposed map is the down map of the same kernel with in and out swapped (DESIGN.md
+        section 3), so when the encoder already built that down map it is reused, re-sorted by
+        output row within each offset, instead of searched again.
+        """
         key: MapKey = (in_stride, out_stride, kernel_size, dilation, transposed)
         m = self._maps.get(key)
         if m is None:
             a, b = self._coords[in_stride], self._coords[out_stride]
-            unit = out_stride if transposed else in_stride
+            down = self._maps.get((out_stride, in_stride, kernel_size, dilation, False)) if transposed else None
             with timed_map_build():
-                km = ops.kernel_map(
-                    a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation,
-                    transposed=transposed,
-                )
-                m = self._maps[key] = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
+                if down is not None:
+                    m = _swapped(down, n_out=b.shape[0], n_in=a.shape[0])
+                else:
+                    unit = out_stride if transposed else in_stride
+                    km = ops.kernel_map(
+                        a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation,
+                        transposed=transposed,
+                    )
+                    m = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
+            self._maps[key] = m
         return m
 
     def clear_maps(self) -> None:
         """Drop cached kernel maps (coordinates stay)."""
         self._maps.clear()
+
+
+def _swapped(down: MapTensors, n_out: int, n_in: int) -> MapTensors:
+    """The transposed map from a down map: pairs swapped, then sorted by output row within each offset."""
+    pin, pout = down.pairs_out.copy(), down.pairs_in.copy()
+    for k, lo, hi in down.active:
+        seg = pout[lo:hi]
+        if seg.size > 1 and np.any(seg[1:] < seg[:-1]):
+            order = np.argsort(seg, kind="stable")
+            pout[lo:hi], pin[lo:hi] = seg[order], pin[lo:hi][order]
+    return MapTensors(pin, pout, list(down.offset_ptr), n_out, list(down.active), n_in)
