@@ -180,3 +180,16 @@ def test_torchrun_two_ranks_on_gloo(tmp_path: Path, synth_dir: Path) -> None:
     assert proc.stdout.count("best validation F1") == 1
     state = load_checkpoint(tmp_path / "ddp" / "last.pt")
     assert state["epoch"] == 1 and 0 <= state["threshold"] <= 1
+
+
+def test_resuming_an_early_stopped_run_trains_no_further(tmp_path: Path, synth_dir: Path) -> None:
+    # Found by benches/fault_harness.py: a run SIGKILLed right after writing its early-stopping
+    # checkpoint resumed and trained one more epoch, so its weights differed from an uninterrupted run.
+    args = tiny_config(tmp_path, synth_dir, "stop", epochs=6) + ["optim.patience=1", "checkpoint_every=0", "optim.lr=1.0e-12"]
+    first = train(load_config(None, args), progress=False, log=lambda *_: None)
+    assert first.stopped_early
+    before = load_checkpoint(first.out_dir / "last.pt")
+    again = train(load_config(None, args), resume=True, progress=False, log=lambda *_: None)
+    after = load_checkpoint(first.out_dir / "last.pt")
+    assert again.stopped_early and (after["epoch"], after["next_iter"]) == (before["epoch"], before["next_iter"])
+    assert all(torch.equal(before["model"][k], after["model"][k]) for k in before["model"])

@@ -256,6 +256,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Any = print, progress:
     stopped_early = False
     epoch = start_epoch
     for epoch in range(start_epoch, cfg.optim.epochs):
+        if bad_epochs >= cfg.optim.patience:
+            # a run killed after its early-stopping checkpoint was written resumes here: it is already done
+            stopped_early = True
+            say(f"early stop: validation F1 did not improve for {bad_epochs} epochs")
+            epoch -= 1
+            break
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_scans))
         bar = _Progress(progress and dist.main, epoch, iters)
         loss_sum, loss_n = 0.0, 0
