@@ -44,8 +44,8 @@ class Cloud:
 def _npy(path: Path) -> np.ndarray:
     try:
         obj = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise ScanFileError(f"{path}: not a readable NumPy file ({e})".splitlines()[0]) from None
+    except Exception as e:  # noqa: BLE001 - a malformed header raises ValueError, SyntaxError, TokenError, ...
+        raise ScanFileError(f"{path}: not a readable NumPy file ({type(e).__name__}: {e})".splitlines()[0]) from None
     if isinstance(obj, np.lib.npyio.NpzFile):
         with obj:
             keys = list(obj.keys())
@@ -88,15 +88,57 @@ def _ply(path: Path) -> np.ndarray:
     return np.stack([np.asarray(c, dtype=np.float64) for c in cols], axis=1)
 
 
+def _check_las_header(path: Path) -> None:
+    """Validate the LAS public header's sizes against the file before laspy allocates anything from them.
+
+    laspy trusts the header: a corrupted point count, VLR count or data offset makes it allocate
+    gigabytes or spin. The fixed layout (LAS 1.0-1.4, little-endian) is read here and every count is
+    bounded by what the file's size can hold.
+    """
+    import struct
+
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(375)
+    if len(head) < 227 or head[:4] != b"LASF":
+        raise ScanFileError(f"{path}: not a LAS/LAZ file (no LASF signature or a header shorter than 227 B)")
+    minor = head[25]
+    header_size, offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+    point_format, record = struct.unpack_from("<BH", head, 104)
+    (count,) = struct.unpack_from("<I", head, 107)
+    if minor >= 4 and len(head) >= 255:
+        (count64,) = struct.unpack_from("<Q", head, 247)
+        count = max(count, count64)
+    compressed = bool(point_format & 0xC0) or path.suffix.lower() == ".laz"
+    problems = []
+    if not 227 <= header_size <= min(size, offset if offset else size):
+        problems.append(f"header size {header_size}")
+    if offset > size:
+        problems.append(f"point data offset {offset:,}")
+    if n_vlrs * 54 > max(0, offset - header_size):
+        problems.append(f"{n_vlrs:,} VLRs")
+    if not 1 <= record <= 1024:
+        problems.append(f"point record length {record}")
+    if count * max(record, 1) > (size - min(offset, size)) * (_LAZ_MAX_RATIO if compressed else 1):
+        problems.append(f"{count:,} points")
+    if problems:
+        raise ScanFileError(f"{path}: corrupted LAS header ({', '.join(problems)} do not fit in a {size:,} B file)")
+
+
 def _las(path: Path) -> np.ndarray:
     import laspy
 
+    _check_las_header(path)
     try:
         las = laspy.read(str(path))
     except Exception as e:  # noqa: BLE001 - laspy raises many types (and needs lazrs for .laz)
         raise ScanFileError(f"{path}: not a readable LAS/LAZ file ({type(e).__name__}: {e})".splitlines()[0]) from None
     cols = [np.asarray(las.x), np.asarray(las.y), np.asarray(las.z), np.asarray(las.intensity, dtype=np.float64)]
     return np.stack(cols, axis=1).astype(np.float64)
+
+
+_LAZ_MAX_RATIO = 64
+"""A LAZ file may decompress to at most this many times its size (real LiDAR compresses 5-10x)."""
 
 
 _READERS = {".bin": read_kitti_bin, ".npy": _npy, ".npz": _npy, ".pcd": _pcd, ".ply": _ply, ".las": _las, ".laz": _las}
