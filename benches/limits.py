@@ -26,7 +26,7 @@ from tenext.infer import predict
 rng = np.random.default_rng(0)
 n = {n}
 pts = np.empty((n, 3), np.float32)
-pts[:, :2] = rng.uniform(-40, 40, (n, 2)); pts[:, 2] = rng.normal(-1.7, 0.3, n)
+pts[:, :2] = rng.uniform(-40, 40, (n, 2)); pts[:, 2] = rng.normal(-1.7, 0.1, n)  # ground-like, 80 x 80 m
 c, inv = tenext.ops.voxelize(pts, 0.2)
 p = predict(pts, crop=None)
 print(f"{{len(c):,}} voxels; {{int(np.isfinite(p).sum()):,}} points classified")
@@ -35,7 +35,7 @@ print(f"{{len(c):,}} voxels; {{int(np.isfinite(p).sum()):,}} points classified")
 import numpy as np, tenext
 v = 0.2
 edge = np.array([[131071.4 * v, 0, 0], [-131072 * v + 1e-3, 0, 0]], np.float64)
-c, _ = tenext.ops.voxelize(edge, v)
+c, _ = tenext.ops.voxelize(edge, v, batch=np.zeros(2, np.int32))
 print("edge voxels", c.tolist())
 try:
     tenext.ops.voxelize(np.array([[131072.5 * v, 0, 0]]), v)
@@ -78,7 +78,7 @@ def run_case(name: str, code: str) -> dict[str, object]:
     lines = (proc.stdout + proc.stderr).strip().splitlines()
     peak = next((float(x.split()[1]) for x in lines if x.startswith("PEAK_MB")), float("nan"))
     text = [x for x in lines if not x.startswith("PEAK_MB")]
-    return {"case": name, "rc": proc.returncode, "seconds": round(secs, 1), "peak_mb": round(peak), "output": text[-4:]}
+    return {"case": name, "rc": proc.returncode, "seconds": round(secs, 1), "peak_mb": round(peak) if peak == peak else None, "output": text[-4:]}
 
 
 def main(argv: list[str] | None = None) -> int:
