@@ -51,7 +51,7 @@ pub use error::{Error, Result};
 pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_num_threads};
-pub use rrt::{plan_rrt, RrtParams, RrtResult};
+pub use rrt::{plan_rrt, RrtParams, RrtResult, MAX_PLANNING_EXTENT};
 pub use simd::{simd_isa, Isa};
 pub use spatial::{
     disc_free, disc_free_batch, segment_free, segment_free_batch, KdTree, Knn, Support, SupportParams, LEAF_SIZE, SPATIAL_COORD_LIMIT,

@@ -15,8 +15,12 @@ use std::time::Instant;
 use crate::error::{Error, Result};
 use crate::spatial::{check_rows, coord_ok, KdTree, Scratch, Support, SPATIAL_COORD_LIMIT};
 
-/// Most support samples along one edge; a longer edge is invalid (it would span > 10^6 samples).
-const MAX_EDGE_SAMPLES: f64 = 1e6;
+/// Most support samples along one edge; a longer edge is invalid (5 km at the default 0.25 m). Bounds
+/// the work one edge check can cost whatever the inputs (a fuzz input with 1e29 m steps once spun).
+const MAX_EDGE_SAMPLES: f64 = 2e4;
+
+/// Largest side of the sampling region in metres: a planner over more than 10 km is an input error.
+pub const MAX_PLANNING_EXTENT: f64 = 1e4;
 
 /// Parameters of [`plan_rrt`].
 #[derive(Debug, Clone, PartialEq)]
@@ -221,6 +225,24 @@ impl Checker<'_> {
         self.support.query_with(p, &mut self.scratch).ok_or(NodeFail::Unsupported)
     }
 
+    /// Whether the node is valid, as [`Checker::node`] (one check) but without computing its z
+    /// (see [`Checker::z`]), which only the nodes of the returned path need.
+    fn node_ok(&mut self, p: [f64; 2]) -> std::result::Result<(), NodeFail> {
+        self.checks += 1;
+        if !self.obstacles.disc_free_unchecked(&p, self.r, &mut self.scratch) {
+            return Err(NodeFail::Collision);
+        }
+        if !self.support.supported_with(p, &mut self.scratch) {
+            return Err(NodeFail::Unsupported);
+        }
+        Ok(())
+    }
+
+    /// The z of a node that passed [`Checker::node_ok`] (not counted as a check).
+    fn z(&mut self, p: [f64; 2]) -> Option<f64> {
+        self.support.query_with(p, &mut self.scratch)
+    }
+
     /// Whether the edge `a -> b` (between valid nodes) is valid.
     fn edge(&mut self, a: [f64; 2], b: [f64; 2]) -> bool {
         self.checks += 1;
@@ -235,18 +257,48 @@ impl Checker<'_> {
         (1..n).all(|i| {
             let t = i as f64 / n as f64;
             let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
-            self.support.query_with(q, &mut self.scratch).is_some()
+            self.support.supported_with(q, &mut self.scratch)
         })
     }
 }
 
-/// A uniform grid of tree nodes over the bounds, for nearest and radius queries as the tree grows.
+/// Fine cells per side of a coarse block of [`Grid`].
+const BLOCK: usize = 8;
+
+/// Rings of fine cells [`Grid::nearest`] searches before it switches to the coarse blocks.
+const FINE_RINGS: usize = 2;
+
+/// Up to this many blocks with nodes, [`Grid::nearest`] scans their list instead of rings of
+/// blocks.
+const LIST_BLOCKS: usize = 64;
+
+/// A coarse block of the grid: the tight box of its nodes, their ids (insertion order) and
+/// positions.
+#[derive(Clone)]
+struct Block {
+    lo: [f64; 2],
+    hi: [f64; 2],
+    ids: Vec<u32>,
+    pos: Vec<[f64; 2]>,
+}
+
+/// A uniform grid of tree nodes over the bounds, for nearest and radius queries as the tree grows,
+/// with a coarse level of [`BLOCK`] x [`BLOCK`] cells (node lists and tight boxes) so that a
+/// nearest search far from the tree skips empty space instead of visiting every cell.
 struct Grid {
     origin: [f64; 2],
     cell: f64,
     nx: usize,
     ny: usize,
     cells: Vec<Vec<u32>>,
+    bx: usize,
+    by: usize,
+    blocks: Vec<Block>,
+    /// The blocks that hold nodes, in the order they got their first.
+    used: Vec<u32>,
+    /// Absolute slack subtracted from the ring bounds, so that rounding in the cell index of a
+    /// node can never end a search early.
+    slack: f64,
 }
 
 impl Grid {
@@ -256,7 +308,21 @@ impl Grid {
         let cell = step.max(w.max(h) / 256.0);
         let nx = ((w / cell).ceil() as usize).clamp(1, 257);
         let ny = ((h / cell).ceil() as usize).clamp(1, 257);
-        Grid { origin: [b[0], b[2]], cell, nx, ny, cells: vec![Vec::new(); nx * ny] }
+        let (bx, by) = (nx.div_ceil(BLOCK), ny.div_ceil(BLOCK));
+        let block = Block { lo: [f64::INFINITY; 2], hi: [f64::NEG_INFINITY; 2], ids: Vec::new(), pos: Vec::new() };
+        let scale = b.iter().fold(w.max(h), |m, v| m.max(v.abs()));
+        Grid {
+            origin: [b[0], b[2]],
+            cell,
+            nx,
+            ny,
+            cells: vec![Vec::new(); nx * ny],
+            bx,
+            by,
+            blocks: vec![block; bx * by],
+            used: Vec::new(),
+            slack: 1e-9 * (1.0 + scale),
+        }
     }
 
     /// The cell of `p`, clamped into the grid (a float-to-int cast saturates, NaN to 0).
@@ -269,46 +335,97 @@ impl Grid {
     fn insert(&mut self, id: u32, p: [f64; 2]) {
         let (cx, cy) = self.cell_of(p);
         self.cells[cy * self.nx + cx].push(id);
+        let bi = (cy / BLOCK) * self.bx + cx / BLOCK;
+        let b = &mut self.blocks[bi];
+        if b.ids.is_empty() {
+            self.used.push(bi as u32);
+        }
+        b.lo = [b.lo[0].min(p[0]), b.lo[1].min(p[1])];
+        b.hi = [b.hi[0].max(p[0]), b.hi[1].max(p[1])];
+        b.ids.push(id);
+        b.pos.push(p);
     }
 
-    /// The nearest node to `p` (ties: lowest id), searching rings of cells outwards until no
-    /// farther ring can hold a closer node. `None` only for an empty grid.
-    fn nearest(&self, p: [f64; 2], nodes: &[[f64; 2]]) -> Option<u32> {
-        let (cx, cy) = self.cell_of(p);
-        let (cx, cy) = (cx as isize, cy as isize);
-        let mut best = (f64::INFINITY, u32::MAX);
-        let visit = |gx: isize, gy: isize, best: &mut (f64, u32)| {
-            if gx < 0 || gy < 0 || gx as usize >= self.nx || gy as usize >= self.ny {
-                return;
+    /// Whether a ring search around `p`, in cell `c` of a grid of `n` cells `size` wide, may stop
+    /// after ring `k`: every cell outside the square of rings `0..=k` is farther from `p` than
+    /// `best` (less the slack). A side of the square at the grid's edge has no cells beyond it.
+    fn done(&self, p: [f64; 2], c: [usize; 2], n: [usize; 2], size: f64, k: usize, best: f64) -> bool {
+        let mut bound = f64::INFINITY;
+        for a in 0..2 {
+            if c[a] > k {
+                bound = bound.min(p[a] - (self.origin[a] + (c[a] - k) as f64 * size));
             }
-            for &id in &self.cells[gy as usize * self.nx + gx as usize] {
-                let n = nodes[id as usize];
-                let (dx, dy) = (n[0] - p[0], n[1] - p[1]);
-                let d2 = dx * dx + dy * dy;
-                if d2 < best.0 || (d2 == best.0 && id < best.1) {
-                    *best = (d2, id);
-                }
+            if c[a] + k + 1 < n[a] {
+                bound = bound.min(self.origin[a] + (c[a] + k + 1) as f64 * size - p[a]);
+            }
+        }
+        if bound == f64::INFINITY {
+            return true; // the square covers the grid
+        }
+        let bound = bound - self.slack;
+        bound > 0.0 && best < bound * bound
+    }
+
+    /// The nearest node to `p` (ties: lowest id). Searches rings of cells outwards for
+    /// [`FINE_RINGS`] rings (skipped when `p`'s block is empty), then the blocks: the list of
+    /// those with nodes while it is short, else rings of blocks; either skips blocks whose box is
+    /// farther than the best node found, until no farther cell or block can hold a closer node.
+    /// `None` only for an empty grid.
+    fn nearest(&self, p: [f64; 2], nodes: &[[f64; 2]]) -> Option<u32> {
+        let consider = |best: &mut (f64, u32), id: u32, n: [f64; 2]| {
+            let (dx, dy) = (n[0] - p[0], n[1] - p[1]);
+            let d2 = dx * dx + dy * dy;
+            if d2 < best.0 || (d2 == best.0 && id < best.1) {
+                *best = (d2, id);
             }
         };
-        let kmax = self.nx.max(self.ny) as isize;
-        for k in 0..=kmax {
-            if k == 0 {
-                visit(cx, cy, &mut best);
-            } else {
-                for gx in cx - k..=cx + k {
-                    visit(gx, cy - k, &mut best);
-                    visit(gx, cy + k, &mut best);
-                }
-                for gy in cy - k + 1..cy + k {
-                    visit(cx - k, gy, &mut best);
-                    visit(cx + k, gy, &mut best);
+        let mut best = (f64::INFINITY, u32::MAX);
+        let (cx, cy) = self.cell_of(p);
+        let (bx, by) = (cx / BLOCK, cy / BLOCK);
+        let fine = [self.nx, self.ny];
+        let visit_cell = |best: &mut (f64, u32), gx: usize, gy: usize| {
+            for &id in &self.cells[gy * self.nx + gx] {
+                consider(best, id, nodes[id as usize]);
+            }
+        };
+        let done_fine = |best: &(f64, u32), k: usize| self.done(p, [cx, cy], fine, self.cell, k, best.0);
+        let searched = !self.blocks[by * self.bx + bx].ids.is_empty() && rings([cx, cy], fine, FINE_RINGS, &mut best, visit_cell, done_fine);
+        let scan = |best: &mut (f64, u32), b: &Block| {
+            for (&id, &n) in b.ids.iter().zip(&b.pos) {
+                consider(best, id, n);
+            }
+        };
+        if !searched && self.used.len() <= LIST_BLOCKS {
+            // Few blocks hold nodes: the nearest block box first, then every block that is not
+            // farther than the best node found.
+            let mut d2 = [0.0f64; LIST_BLOCKS];
+            let mut first = 0;
+            for (j, &bi) in self.used.iter().enumerate() {
+                let b = &self.blocks[bi as usize];
+                d2[j] = box_dist2(p, b.lo, b.hi);
+                if d2[j] < d2[first] {
+                    first = j;
                 }
             }
-            // Nodes in rings beyond k are at least k cells away.
-            let bound = k as f64 * self.cell;
-            if best.0 < bound * bound {
-                break;
+            if let Some(&bi) = self.used.get(first) {
+                scan(&mut best, &self.blocks[bi as usize]);
             }
+            for (j, &bi) in self.used.iter().enumerate() {
+                if j != first && d2[j] <= best.0 {
+                    scan(&mut best, &self.blocks[bi as usize]);
+                }
+            }
+        } else if !searched {
+            let visit_block = |best: &mut (f64, u32), gx: usize, gy: usize| {
+                let b = &self.blocks[gy * self.bx + gx];
+                if !b.ids.is_empty() && box_dist2(p, b.lo, b.hi) <= best.0 {
+                    scan(best, b);
+                }
+            };
+            let coarse = [self.bx, self.by];
+            let size = self.cell * BLOCK as f64;
+            let done_coarse = |best: &(f64, u32), k: usize| self.done(p, [bx, by], coarse, size, k, best.0);
+            rings([bx, by], coarse, self.bx.max(self.by), &mut best, visit_block, done_coarse);
         }
         (best.1 != u32::MAX).then_some(best.1)
     }
@@ -333,10 +450,61 @@ impl Grid {
     }
 }
 
+/// Visits the cells of the square rings `0, 1, ..., kmax` around cell `c` of a grid of `n` cells
+/// (only the parts inside the grid), ring by ring: `visit(state, gx, gy)` for every cell, then
+/// `stop(state, k)` once ring `k` is complete. Returns true when `stop` ended the search.
+fn rings<S>(c: [usize; 2], n: [usize; 2], kmax: usize, state: &mut S, visit: impl Fn(&mut S, usize, usize), stop: impl Fn(&S, usize) -> bool) -> bool {
+    let (cx, cy) = (c[0] as isize, c[1] as isize);
+    let (nx, ny) = (n[0] as isize, n[1] as isize);
+    for k in 0..=kmax as isize {
+        if k == 0 {
+            visit(state, c[0], c[1]);
+        } else {
+            let (x0, x1) = ((cx - k).max(0), (cx + k).min(nx - 1));
+            for gy in [cy - k, cy + k] {
+                if (0..ny).contains(&gy) {
+                    for gx in x0..=x1 {
+                        visit(state, gx as usize, gy as usize);
+                    }
+                }
+            }
+            let (y0, y1) = ((cy - k + 1).max(0), (cy + k - 1).min(ny - 1));
+            for gx in [cx - k, cx + k] {
+                if (0..nx).contains(&gx) {
+                    for gy in y0..=y1 {
+                        visit(state, gx as usize, gy as usize);
+                    }
+                }
+            }
+        }
+        if stop(state, k as usize) {
+            return true;
+        }
+    }
+    false
+}
+
+/// Squared distance from `p` to the box `[lo, hi]` (0 inside); never more than the distance to
+/// any point in the box, as it is summed the same way.
+#[inline]
+fn box_dist2(p: [f64; 2], lo: [f64; 2], hi: [f64; 2]) -> f64 {
+    let mut s = 0.0;
+    for a in 0..2 {
+        let d = if p[a] < lo[a] {
+            lo[a] - p[a]
+        } else if p[a] > hi[a] {
+            p[a] - hi[a]
+        } else {
+            0.0
+        };
+        s += d * d;
+    }
+    s
+}
+
 /// The growing tree.
 struct Tree {
     pos: Vec<[f64; 2]>,
-    z: Vec<f64>,
     parent: Vec<u32>,
     cost: Vec<f64>,
     /// Children lists, kept only for RRT* (cost propagation after a rewire).
@@ -346,10 +514,9 @@ struct Tree {
 const ROOT: u32 = u32::MAX;
 
 impl Tree {
-    fn push(&mut self, p: [f64; 2], z: f64, parent: u32, cost: f64, star: bool) -> u32 {
+    fn push(&mut self, p: [f64; 2], parent: u32, cost: f64, star: bool) -> u32 {
         let id = self.pos.len() as u32;
         self.pos.push(p);
-        self.z.push(z);
         self.parent.push(parent);
         self.cost.push(cost);
         if star {
@@ -453,6 +620,15 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
         None => derived_bounds(support, start, goal, params.step),
     };
     check_bounds(bounds)?;
+    if bounds[1] - bounds[0] > MAX_PLANNING_EXTENT || bounds[3] - bounds[2] > MAX_PLANNING_EXTENT {
+        return Err(Error::invalid(format!(
+            "the sampling region {bounds:?} is wider than {MAX_PLANNING_EXTENT} m (start, goal or support points far apart): \
+             pass tighter bounds"
+        )));
+    }
+    if params.step > MAX_PLANNING_EXTENT {
+        return Err(Error::invalid(format!("step {} m exceeds {MAX_PLANNING_EXTENT} m", params.step)));
+    }
     let inside = |p: [f64; 2]| p[0] >= bounds[0] && p[0] <= bounds[1] && p[1] >= bounds[2] && p[1] <= bounds[3];
     if !inside(start) {
         return Err(Error::invalid(format!("start {start:?} is outside the bounds {bounds:?}")));
@@ -500,8 +676,8 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
     };
 
     let star = params.star;
-    let mut tree = Tree { pos: Vec::new(), z: Vec::new(), parent: Vec::new(), cost: Vec::new(), children: Vec::new() };
-    tree.push(start, z_start, ROOT, 0.0, star);
+    let mut tree = Tree { pos: Vec::new(), parent: Vec::new(), cost: Vec::new(), children: Vec::new() };
+    tree.push(start, ROOT, 0.0, star);
     let mut grid = Grid::new(bounds, params.step);
     grid.insert(0, start);
     let mut rng = Rng::new(params.seed);
@@ -544,8 +720,7 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
             let s = params.step / d;
             [pn[0] + s * (sample[0] - pn[0]), pn[1] + s * (sample[1] - pn[1])]
         };
-        let Ok(z) = chk.node(new) else { continue };
-        if !chk.edge(pn, new) {
+        if chk.node_ok(new).is_err() || !chk.edge(pn, new) {
             continue;
         }
         let mut parent = nearest;
@@ -568,7 +743,7 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
                 }
             }
         }
-        let id = tree.push(new, z, parent, cost, star);
+        let id = tree.push(new, parent, cost, star);
         grid.insert(id, new);
         if star {
             for &j in &near {
@@ -598,9 +773,12 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
         };
         return Ok(finish(res, &chk, Some(&tree)));
     };
+    // z only for the nodes of the path: every tree node is supported, so the support query has a
+    // value there (the start's is the one its node check found).
     let mut path: Vec<[f64; 3]> = tree.branch(g).into_iter().map(|i| {
         let p = tree.pos[i as usize];
-        [p[0], p[1], tree.z[i as usize]]
+        let z = if i == 0 { z_start } else { chk.z(p).unwrap_or(f64::NAN) };
+        [p[0], p[1], z]
     }).collect();
     let end = tree.pos[g as usize];
     if end != goal && chk.edge(end, goal) {
@@ -815,6 +993,34 @@ mod tests {
     }
 
     #[test]
+    fn rrt_grid_nearest_matches_brute_force_on_a_large_grid() {
+        // 256 x 256 cells, 32 x 32 blocks: the fine rings, the short block list and (once more
+        // than LIST_BLOCKS blocks hold nodes) rings of blocks all answer queries
+        let mut rng = Lcg::new(9);
+        let b = [-50.0, 50.0, -40.0, 60.0];
+        let mut grid = Grid::new(b, 0.1);
+        assert_eq!((grid.nx, grid.bx), (256, 32));
+        let mut nodes: Vec<[f64; 2]> = Vec::new();
+        let mut uniform = |lo: f64, hi: f64| rng.uniform(lo as f32, hi as f32) as f64;
+        for i in 0..3000u32 {
+            // a cluster first (few blocks), then the whole box
+            let p = if i < 300 { [uniform(-3.0, 3.0), uniform(10.0, 12.0)] } else { [uniform(-50.0, 50.0), uniform(-40.0, 60.0)] };
+            let p = if i % 5 == 0 { [p[0].round(), p[1].round()] } else { p };
+            grid.insert(i, p);
+            nodes.push(p);
+            for _ in 0..3 {
+                let q = [uniform(-50.0, 50.0), uniform(-40.0, 60.0)];
+                let q = if i % 3 == 0 { [q[0].round(), q[1].round()] } else { q };
+                let d2 = |n: &[f64; 2]| (n[0] - q[0]) * (n[0] - q[0]) + (n[1] - q[1]) * (n[1] - q[1]);
+                let want = (0..nodes.len()).min_by(|&x, &y| d2(&nodes[x]).total_cmp(&d2(&nodes[y])).then(x.cmp(&y))).unwrap();
+                assert_eq!(grid.nearest(q, &nodes), Some(want as u32), "query {q:?} after {} nodes", nodes.len());
+            }
+        }
+        assert!(grid.used.len() > LIST_BLOCKS);
+        assert_eq!(Grid::new(b, 0.1).nearest([0.0, 0.0], &nodes), None);
+    }
+
+    #[test]
     fn rrt_grid_nearest_matches_brute_force() {
         let mut rng = Lcg::new(5);
         let b = [-3.0, 7.0, -1.0, 2.0];
@@ -834,5 +1040,23 @@ mod tests {
             let want: Vec<u32> = (0..nodes.len() as u32).filter(|&j| d2(&nodes[j as usize]) <= 0.81).collect();
             assert_eq!(got, want);
         }
+    }
+}
+
+#[cfg(test)]
+mod limit_tests {
+    use super::*;
+    use crate::spatial::SupportParams;
+
+    /// Found by `cargo fuzz run rrt`: a far-away goal and a 1e29 m step made one call spin for 15 s.
+    #[test]
+    fn absurd_extents_and_steps_are_input_errors() {
+        let ground: Vec<[f64; 3]> = (0..100).map(|i| [f64::from(i % 10), f64::from(i / 10), 0.0]).collect();
+        let support = Support::new(&ground, SupportParams::default()).unwrap();
+        let obstacles = KdTree::<2>::new(&[[50.0f64, 50.0]]).unwrap();
+        let far = plan_rrt(&obstacles, &support, [1.0, 1.0], [1e12, 1.0], &RrtParams::default());
+        assert!(far.unwrap_err().to_string().contains("wider than"));
+        let params = RrtParams { step: 1e29, bounds: Some([0.0, 10.0, 0.0, 10.0]), ..RrtParams::default() };
+        assert!(plan_rrt(&obstacles, &support, [1.0, 1.0], [8.0, 8.0], &params).unwrap_err().to_string().contains("step"));
     }
 }

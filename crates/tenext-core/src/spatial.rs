@@ -4,9 +4,14 @@
 //!
 //! The tree is built once in O(n log n) (median split on the widest axis of each node's box,
 //! leaf buckets of at most [`LEAF_SIZE`] points) and stored as flat arrays: points in tree order,
-//! their original indices, and nodes in pre-order with tight bounding boxes. Every query is
-//! exact; boxes only prune. Batched queries run on the crate's thread pool, and as every result
-//! depends only on its own query, outputs never depend on the thread count.
+//! their original indices, and nodes in pre-order with tight bounding boxes. The build splits
+//! 16-byte items of `f32`-rounded order-preserving keys in place (no allocation per node), builds
+//! the two halves of large subtrees in parallel into disjoint parts of the preallocated output
+//! (the sizes of a median split are known in advance), and computes the boxes bottom-up from the
+//! exact coordinates, so the tree is the same at any thread count. Every query is exact; boxes
+//! only prune. Batched queries run on the crate's thread pool (large k-NN batches in a spatially
+//! coherent order), and as every result depends only on its own query, outputs never depend on
+//! the thread count or the order.
 //!
 //! Distances are compared as squared Euclidean distances `sum_a (q_a - p_a)^2`, summed in axis
 //! order; reported distances are their square roots.
@@ -36,7 +41,7 @@ const LEAF: u32 = u32::MAX;
 
 /// One node of the tree: a tight box around points `start..end` (in tree order). An inner node's
 /// left child is the next node (pre-order); its right child is `right`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Node<const D: usize> {
     lo: [f64; D],
     hi: [f64; D],
@@ -123,13 +128,30 @@ fn dist2<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
 fn box_dist2<const D: usize>(q: &[f64; D], lo: &[f64; D], hi: &[f64; D]) -> f64 {
     let mut s = 0.0;
     for i in 0..D {
-        let d = if q[i] < lo[i] {
-            lo[i] - q[i]
-        } else if q[i] > hi[i] {
-            q[i] - hi[i]
-        } else {
-            0.0
-        };
+        // Branch-free: at most one of the two gaps is positive (a box has lo <= hi).
+        let d = fmax(fmax(lo[i] - q[i], q[i] - hi[i]), 0.0);
+        s += d * d;
+    }
+    s
+}
+
+/// `max(a, b)` for non-NaN values, as a single `maxsd` (no NaN handling, unlike `f64::max`).
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Squared distance between two boxes (0 when they overlap): a lower bound of the distance
+/// between any point of one and any point of the other.
+#[inline]
+fn box_box_dist2<const D: usize>(alo: &[f64; D], ahi: &[f64; D], blo: &[f64; D], bhi: &[f64; D]) -> f64 {
+    let mut s = 0.0;
+    for i in 0..D {
+        let d = fmax(fmax(blo[i] - ahi[i], alo[i] - bhi[i]), 0.0);
         s += d * d;
     }
     s
@@ -225,6 +247,19 @@ fn less(a: (f64, u32), b: (f64, u32)) -> bool {
     a.0 < b.0 || (a.0 == b.0 && a.1 < b.1)
 }
 
+/// Batches of at least this many queries run in a spatially coherent order.
+const ORDER_MIN: usize = 1024;
+
+/// The inverse of a permutation of `0..m` (`None` for the identity).
+fn inverse(order: Option<&[u32]>, m: usize) -> Option<Vec<u32>> {
+    let order = order?;
+    let mut inv = vec![0u32; m];
+    for (pos, &row) in order.iter().enumerate() {
+        inv[row as usize] = pos as u32;
+    }
+    Some(inv)
+}
+
 /// Runs `f(item)` for every item into a new vector, in parallel chunks of at least `min_chunk`.
 fn par_map<T, U, F>(items: &[T], min_chunk: usize, f: F) -> Vec<U>
 where
@@ -271,13 +306,31 @@ impl<const D: usize> KdTree<D> {
         if n >= u32::MAX as usize {
             return Err(Error::TooLarge(format!("{n} points exceed the k-d tree limit of {}", u32::MAX - 1)));
         }
-        check_rows(points, "points")?;
-        let mut items: Vec<([f64; D], u32)> = points.iter().enumerate().map(|(i, p)| (p.map(|v| v.to_f64()), i as u32)).collect();
-        let mut nodes = Vec::with_capacity(if n == 0 { 0 } else { 2 * n.div_ceil(LEAF_SIZE) });
-        if n > 0 {
-            build(&mut items, 0, &mut nodes);
+        if n == 0 {
+            return Ok(KdTree { pts: Vec::new(), ids: Vec::new(), nodes: Vec::new() });
         }
-        let (pts, ids) = items.into_iter().unzip();
+        // Keys and the coordinate check in one pass; a failed check is then explained by
+        // `check_rows` (it names the first bad row).
+        let mut items = vec![Item::default(); n];
+        let chunk = parallel::chunk_len(n, 1 << 15);
+        let mut ok = vec![true; n.div_ceil(chunk)];
+        let tasks: Vec<(&mut [Item], &mut bool)> = items.chunks_mut(chunk).zip(ok.iter_mut()).collect();
+        parallel::for_each_owned(tasks, |ci, (dst, ok)| {
+            for (j, it) in dst.iter_mut().enumerate() {
+                let i = ci * chunk + j;
+                *ok &= points[i].iter().all(|v| coord_ok(v.to_f64()));
+                *it = Item::new(&points[i], i as u32);
+            }
+        });
+        if ok.contains(&false) {
+            check_rows(points, "points")?;
+        }
+        let leaf = Node { lo: [0.0; D], hi: [0.0; D], start: 0, end: 0, right: LEAF };
+        let mut nodes = vec![leaf; node_count(n)];
+        let mut pts = vec![[0.0; D]; n];
+        let mut ids = vec![0u32; n];
+        let parallel = parallel::num_threads() > 1 && n >= 2 * PAR_BUILD_MIN;
+        build(Subtree { items: &mut items, nodes: &mut nodes, pts: &mut pts, ids: &mut ids, base: 0, offset: 0 }, points, parallel);
         Ok(KdTree { pts, ids, nodes })
     }
 
@@ -315,13 +368,27 @@ impl<const D: usize> KdTree<D> {
         }
         let m = queries.len();
         let total = m.checked_mul(k).ok_or_else(|| Error::TooLarge(format!("{m} queries x k = {k} neighbours overflow")))?;
-        let mut out = vec![(0usize, 0.0f64); total];
+        // Queries run in a spatially coherent order (see `query_order`); the results are then
+        // gathered back into input order.
+        let order = self.query_order(queries);
+        let row_of = |pos: usize| order.as_ref().map_or(pos, |o| o[pos] as usize);
+        let mut found = vec![(0u32, 0.0f64); total];
         let rows_per_chunk = parallel::chunk_len(m, 64);
-        parallel::for_each_chunk_mut(&mut out, rows_per_chunk * k, |ci, dst| {
+        parallel::for_each_chunk_mut(&mut found, rows_per_chunk * k, |ci, dst| {
             let mut s = Scratch::default();
             for (r, row) in dst.chunks_mut(k).enumerate() {
-                self.knn_into(&queries[ci * rows_per_chunk + r], k, &mut s);
+                self.knn_into(&queries[row_of(ci * rows_per_chunk + r)], k, &mut s);
                 for (o, &(d2, i)) in row.iter_mut().zip(&s.heap) {
+                    *o = (i, d2);
+                }
+            }
+        });
+        let pos_of = inverse(order.as_deref(), m);
+        let mut out = vec![(0usize, 0.0f64); total];
+        parallel::for_each_chunk_mut(&mut out, rows_per_chunk * k, |ci, dst| {
+            for (r, row) in dst.chunks_mut(k).enumerate() {
+                let p = pos_of.as_ref().map_or(ci * rows_per_chunk + r, |v| v[ci * rows_per_chunk + r] as usize);
+                for (o, &(i, d2)) in row.iter_mut().zip(&found[p * k..(p + 1) * k]) {
                     *o = (i as usize, d2.sqrt());
                 }
             }
@@ -401,7 +468,95 @@ impl<const D: usize> KdTree<D> {
         Ok(par_map(&pairs, 64, |&i, s| self.segment_free_unchecked(&a[i], &b[i], r, s)))
     }
 
+    /// A spatially coherent order of a batch of queries: by the Morton code of their cell in a
+    /// `2^(32 / D)`-per-axis grid over the root box (ties by row), so that consecutive queries
+    /// visit the same nodes and points while they are in cache. `None` (input order) for small
+    /// batches. Every result depends only on its own query, so the order changes no output.
+    fn query_order(&self, queries: &[[f64; D]]) -> Option<Vec<u32>> {
+        let root = self.nodes.first()?;
+        if queries.len() < ORDER_MIN {
+            return None;
+        }
+        let bits = 32 / D as u32;
+        let cells = (1u64 << bits) as f64;
+        let scale: [f64; D] = std::array::from_fn(|a| {
+            let w = root.hi[a] - root.lo[a];
+            if w > 0.0 {
+                cells / w
+            } else {
+                0.0
+            }
+        });
+        let mut keys: Vec<u64> = queries
+            .iter()
+            .enumerate()
+            .map(|(i, q)| {
+                let mut code = 0u64;
+                for a in 0..D {
+                    let c = ((q[a] - root.lo[a]) * scale[a]).clamp(0.0, cells - 1.0) as u64;
+                    for b in 0..bits {
+                        code |= ((c >> b) & 1) << (b as usize * D + a);
+                    }
+                }
+                code << 32 | i as u64
+            })
+            .collect();
+        keys.sort_unstable();
+        Some(keys.into_iter().map(|k| k as u32).collect())
+    }
+
     // ---- unchecked kernels (inputs already validated) -------------------------------------------
+
+    /// Depth-first search from the root, the nearer child (by box distance) first: a node is
+    /// visited when `keep(state, box distance)` holds (checked again when a deferred node is
+    /// resumed, as `state` may have changed), and `leaf(state, range)` scans the points of a leaf
+    /// (tree positions), returning true to end the search. Returns whether `leaf` ended it.
+    #[inline(always)]
+    fn search<S>(
+        &self,
+        q: &[f64; D],
+        stack: &mut Vec<(u32, f64)>,
+        state: &mut S,
+        keep: impl Fn(&S, f64) -> bool,
+        mut leaf: impl FnMut(&mut S, std::ops::Range<usize>) -> bool,
+    ) -> bool {
+        stack.clear();
+        let Some(root) = self.nodes.first() else { return false };
+        if !keep(state, box_dist2(q, &root.lo, &root.hi)) {
+            return false;
+        }
+        let mut ni = 0u32;
+        loop {
+            let node = &self.nodes[ni as usize];
+            if node.right == LEAF {
+                if leaf(state, node.start as usize..node.end as usize) {
+                    return true;
+                }
+            } else {
+                let (l, r) = (ni + 1, node.right);
+                let (nl, nr) = (&self.nodes[l as usize], &self.nodes[r as usize]);
+                let (dl, dr) = (box_dist2(q, &nl.lo, &nl.hi), box_dist2(q, &nr.lo, &nr.hi));
+                let (near, dn, far, df) = if dl <= dr { (l, dl, r, dr) } else { (r, dr, l, dl) };
+                if keep(state, df) {
+                    stack.push((far, df));
+                }
+                if keep(state, dn) {
+                    ni = near;
+                    continue;
+                }
+            }
+            loop {
+                match stack.pop() {
+                    None => return false,
+                    Some((n, bd)) if keep(state, bd) => {
+                        ni = n;
+                        break;
+                    }
+                    Some(_) => {}
+                }
+            }
+        }
+    }
 
     /// The k nearest into `s.heap` as sorted `(d2, id)`.
     pub(crate) fn knn_into(&self, q: &[f64; D], k: usize, s: &mut Scratch) {
@@ -412,68 +567,56 @@ impl<const D: usize> KdTree<D> {
             return;
         }
         let Scratch { stack, heap, .. } = s;
-        stack.push((0, box_dist2(q, &self.nodes[0].lo, &self.nodes[0].hi)));
-        while let Some((ni, bd)) = stack.pop() {
-            if heap.len() == k && bd > heap[k - 1].0 {
-                continue;
-            }
-            let node = &self.nodes[ni as usize];
-            if node.right == LEAF {
-                for j in node.start as usize..node.end as usize {
-                    let c = (dist2(q, &self.pts[j]), self.ids[j]);
-                    if heap.len() < k {
-                        let pos = heap.partition_point(|&h| less(h, c));
-                        heap.insert(pos, c);
-                    } else if less(c, heap[k - 1]) {
-                        heap.pop();
-                        let pos = heap.partition_point(|&h| less(h, c));
-                        heap.insert(pos, c);
-                    }
+        // The k-th distance found so far (infinite until k are found): a node or point farther
+        // cannot enter; one at exactly that distance may, with a lower index.
+        let mut worst = f64::INFINITY;
+        self.search(q, stack, &mut worst, |w, bd| bd <= *w, |w, range| {
+            for j in range {
+                let d2 = dist2(q, &self.pts[j]);
+                if d2 > *w {
+                    continue;
                 }
-                continue;
+                let c = (d2, self.ids[j]);
+                // Insertion into the sorted list, from its end (short: k entries at most).
+                let mut pos = heap.len();
+                if pos == k {
+                    if !less(c, heap[k - 1]) {
+                        continue;
+                    }
+                    pos -= 1;
+                } else {
+                    heap.push(c);
+                }
+                while pos > 0 && less(c, heap[pos - 1]) {
+                    heap[pos] = heap[pos - 1];
+                    pos -= 1;
+                }
+                heap[pos] = c;
+                if heap.len() == k {
+                    *w = heap[k - 1].0;
+                }
             }
-            self.push_children(q, ni, node, stack);
-        }
+            false
+        });
     }
 
-    /// Pushes both children, the farther first (so that the nearer one is popped first).
-    #[inline]
-    fn push_children(&self, q: &[f64; D], ni: u32, node: &Node<D>, stack: &mut Vec<(u32, f64)>) {
-        let (l, r) = (ni + 1, node.right);
-        let (nl, nr) = (&self.nodes[l as usize], &self.nodes[r as usize]);
-        let (dl, dr) = (box_dist2(q, &nl.lo, &nl.hi), box_dist2(q, &nr.lo, &nr.hi));
-        if dl <= dr {
-            stack.push((r, dr));
-            stack.push((l, dl));
-        } else {
-            stack.push((l, dl));
-            stack.push((r, dr));
-        }
-    }
-
-    /// Calls `f(id, d2)` for every point with `d2 <= r2` (in tree order).
+    /// Calls `f(id, d2)` for every point with `d2 <= r2`.
     pub(crate) fn for_each_within(&self, q: &[f64; D], r2: f64, stack: &mut Vec<(u32, f64)>, mut f: impl FnMut(u32, f64)) {
-        stack.clear();
-        if self.nodes.is_empty() {
-            return;
-        }
-        stack.push((0, box_dist2(q, &self.nodes[0].lo, &self.nodes[0].hi)));
-        while let Some((ni, bd)) = stack.pop() {
-            if bd > r2 {
-                continue;
-            }
-            let node = &self.nodes[ni as usize];
-            if node.right == LEAF {
-                for j in node.start as usize..node.end as usize {
-                    let d2 = dist2(q, &self.pts[j]);
-                    if d2 <= r2 {
-                        f(self.ids[j], d2);
-                    }
+        self.search(q, stack, &mut (), |_, bd| bd <= r2, |_, range| {
+            for j in range {
+                let d2 = dist2(q, &self.pts[j]);
+                if d2 <= r2 {
+                    f(self.ids[j], d2);
                 }
-                continue;
             }
-            self.push_children(q, ni, node, stack);
-        }
+            false
+        });
+    }
+
+    /// Whether any point has `d2 <= r2` (the test of [`KdTree::for_each_within`]), stopping at the
+    /// first.
+    pub(crate) fn any_within(&self, q: &[f64; D], r2: f64, stack: &mut Vec<(u32, f64)>) -> bool {
+        self.search(q, stack, &mut (), |_, bd| bd <= r2, |_, range| self.pts[range].iter().any(|x| dist2(q, x) <= r2))
     }
 
     fn radius_sorted(&self, q: &[f64; D], r2: f64, s: &mut Scratch) -> Vec<usize> {
@@ -491,26 +634,10 @@ impl<const D: usize> KdTree<D> {
     /// [`KdTree::disc_free`] without input checks.
     pub(crate) fn disc_free_unchecked(&self, p: &[f64; D], r: f64, s: &mut Scratch) -> bool {
         let r2 = r * r;
-        let stack = &mut s.stack;
-        stack.clear();
-        if self.nodes.is_empty() || r2 == 0.0 {
+        if r2 == 0.0 {
             return true;
         }
-        stack.push((0, box_dist2(p, &self.nodes[0].lo, &self.nodes[0].hi)));
-        while let Some((ni, bd)) = stack.pop() {
-            if bd >= r2 {
-                continue;
-            }
-            let node = &self.nodes[ni as usize];
-            if node.right == LEAF {
-                if self.pts[node.start as usize..node.end as usize].iter().any(|x| dist2(p, x) < r2) {
-                    return false;
-                }
-                continue;
-            }
-            self.push_children(p, ni, node, stack);
-        }
-        true
+        !self.search(p, &mut s.stack, &mut (), |_, bd| bd < r2, |_, range| self.pts[range].iter().any(|x| dist2(p, x) < r2))
     }
 
     /// [`KdTree::segment_free`] without input checks.
@@ -527,12 +654,20 @@ impl<const D: usize> KdTree<D> {
         }
         let slack = r + 1e-9 * scale;
         let prune2 = slack * slack;
+        // The segment's own box: its distance to a node's box is a cheap lower bound of the
+        // segment's, which prunes most nodes before the exact piecewise bound.
+        let mut seg_lo = *a;
+        let mut seg_hi = *a;
+        for i in 0..D {
+            seg_lo[i] = seg_lo[i].min(b[i]);
+            seg_hi[i] = seg_hi[i].max(b[i]);
+        }
         let stack = &mut s.stack;
         stack.clear();
         stack.push((0, 0.0));
         while let Some((ni, _)) = stack.pop() {
             let node = &self.nodes[ni as usize];
-            if seg_box_dist2(a, &d, &node.lo, &node.hi) > prune2 {
+            if box_box_dist2(&seg_lo, &seg_hi, &node.lo, &node.hi) > prune2 || seg_box_dist2(a, &d, &node.lo, &node.hi) > prune2 {
                 continue;
             }
             if node.right == LEAF {
@@ -548,31 +683,170 @@ impl<const D: usize> KdTree<D> {
     }
 }
 
-/// Builds the subtree over `items` (tree positions `offset..offset + items.len()`), appending its
-/// nodes in pre-order; returns the index of its root node.
-fn build<const D: usize>(items: &mut [([f64; D], u32)], offset: usize, nodes: &mut Vec<Node<D>>) -> u32 {
-    let mut lo = [f64::INFINITY; D];
-    let mut hi = [f64::NEG_INFINITY; D];
-    for (p, _) in items.iter() {
-        for i in 0..D {
-            lo[i] = lo[i].min(p[i]);
-            hi[i] = hi[i].max(p[i]);
+/// Subtrees at least this large build their two halves in parallel (when the pool has threads).
+const PAR_BUILD_MIN: usize = 1 << 14;
+
+/// A point during the build: its coordinates rounded to `f32` as order-preserving integer keys
+/// (`w[0]` holds axes 0 and 1, `w[1]` axis 2 and the input row in its high half; two words, so
+/// that moves are whole).
+///
+/// The build only compares keys, to choose split axes and median splits; any split gives a correct
+/// tree, as the boxes of the nodes are computed from the exact `f64` coordinates afterwards. Keys
+/// are monotone in the coordinates (rounding is), so splits are medians up to rounding ties.
+#[derive(Debug, Clone, Copy, Default)]
+struct Item {
+    w: [u64; 2],
+}
+
+impl Item {
+    fn new<T: Scalar, const D: usize>(p: &[T; D], id: u32) -> Self {
+        let mut k = [0u32; 3];
+        for a in 0..D.min(3) {
+            k[a] = sort_key(p[a].to_f64());
+        }
+        Item { w: [k[0] as u64 | (k[1] as u64) << 32, k[2] as u64 | (id as u64) << 32] }
+    }
+
+    #[inline(always)]
+    fn key<const A: usize>(&self) -> u32 {
+        (self.w[A / 2] >> (32 * (A % 2))) as u32
+    }
+
+    #[inline(always)]
+    fn keys(&self) -> [u32; 3] {
+        [self.key::<0>(), self.key::<1>(), self.key::<2>()]
+    }
+
+    #[inline(always)]
+    fn id(&self) -> u32 {
+        (self.w[1] >> 32) as u32
+    }
+}
+
+/// An order-preserving `u32` key of `v` rounded to `f32` (values beyond the `f32` range become
+/// infinities; `v` is never NaN here).
+#[inline]
+fn sort_key(v: f64) -> u32 {
+    let b = (v as f32).to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
+}
+
+/// The `f32` value of a [`sort_key`].
+#[inline]
+fn key_value(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & 0x7fff_ffff } else { !k })
+}
+
+/// Number of nodes of the tree over `m` points: one, or one plus those of its halves `m / 2` and
+/// `m - m / 2`. Computed as the pair `(count(m), count(m + 1))` in O(log m), as the sizes of one
+/// level differ by at most one.
+fn node_count(m: usize) -> usize {
+    fn pair(m: usize) -> (usize, usize) {
+        if m < LEAF_SIZE {
+            return (1, 1);
+        }
+        let (a, b) = pair(m / 2);
+        let c = |x: usize, split: usize| if x <= LEAF_SIZE { 1 } else { split };
+        if m.is_multiple_of(2) {
+            (c(m, 1 + 2 * a), c(m + 1, 1 + a + b))
+        } else {
+            (c(m, 1 + a + b), c(m + 1, 1 + 2 * b))
         }
     }
-    let me = nodes.len() as u32;
-    let (start, end) = (offset as u32, (offset + items.len()) as u32);
-    nodes.push(Node { lo, hi, start, end, right: LEAF });
-    if items.len() <= LEAF_SIZE {
-        return me;
+    pair(m).0
+}
+
+/// The split axis of a node: the widest axis of the box of its keys (of a strided sample of at
+/// most 32 of them for a large node; ties: the lowest axis).
+fn split_axis<const D: usize>(items: &[Item]) -> usize {
+    let stride = (items.len() / 16).max(1);
+    let mut lo = [u32::MAX; 3];
+    let mut hi = [0u32; 3];
+    for it in items.iter().step_by(stride) {
+        let k = it.keys();
+        for a in 0..3 {
+            lo[a] = lo[a].min(k[a]);
+            hi[a] = hi[a].max(k[a]);
+        }
     }
-    let axis = (0..D).max_by(|&x, &y| (hi[x] - lo[x]).total_cmp(&(hi[y] - lo[y])).then(y.cmp(&x))).unwrap_or(0);
-    let mid = items.len() / 2;
-    items.select_nth_unstable_by(mid, |p, q| p.0[axis].total_cmp(&q.0[axis]).then(p.1.cmp(&q.1)));
-    let (left, right) = items.split_at_mut(mid);
-    build(left, offset, nodes);
-    let r = build(right, offset + mid, nodes);
-    nodes[me as usize].right = r;
-    me
+    let width = |a: usize| if hi[a] == lo[a] { 0.0 } else { key_value(hi[a]) as f64 - key_value(lo[a]) as f64 };
+    (0..D).max_by(|&x, &y| width(x).total_cmp(&width(y)).then(y.cmp(&x))).unwrap_or(0)
+}
+
+/// Reorders `items` so that position `mid` holds the item of rank `mid` along `axis`, with no
+/// greater key before it and no smaller one after it.
+fn select_median(items: &mut [Item], mid: usize, axis: usize) {
+    match axis {
+        0 => items.select_nth_unstable_by_key(mid, Item::key::<0>),
+        1 => items.select_nth_unstable_by_key(mid, Item::key::<1>),
+        _ => items.select_nth_unstable_by_key(mid, Item::key::<2>),
+    };
+}
+
+/// The pieces of the output that belong to one subtree: its items, its nodes (pre-order, the
+/// first is its root, at global index `base`) and its points and ids (tree positions `offset..`).
+struct Subtree<'a, const D: usize> {
+    items: &'a mut [Item],
+    nodes: &'a mut [Node<D>],
+    pts: &'a mut [[f64; D]],
+    ids: &'a mut [u32],
+    base: u32,
+    offset: usize,
+}
+
+/// Builds a subtree: median split on the widest axis until at most [`LEAF_SIZE`] points remain;
+/// leaves take their exact points from `src`, and every box is the tight box of its points (a
+/// leaf's from the points, an inner node's as the union of its children's). Halves of large
+/// subtrees are built in parallel; the result does not depend on it.
+fn build<T: Scalar, const D: usize>(t: Subtree<'_, D>, src: &[[T; D]], parallel: bool) {
+    let Subtree { items, nodes, pts, ids, base, offset } = t;
+    let m = items.len();
+    let (start, end) = (offset as u32, (offset + m) as u32);
+    if m <= LEAF_SIZE {
+        let mut lo = [f64::INFINITY; D];
+        let mut hi = [f64::NEG_INFINITY; D];
+        for ((it, p), id) in items.iter().zip(pts.iter_mut()).zip(ids.iter_mut()) {
+            *id = it.id();
+            *p = src[*id as usize].map(|v| v.to_f64());
+            for a in 0..D {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        nodes[0] = Node { lo, hi, start, end, right: LEAF };
+        return;
+    }
+    let mid = m / 2;
+    select_median(items, mid, split_axis::<D>(items));
+    let left_nodes = node_count(mid);
+    let right = base + 1 + left_nodes as u32;
+    let (root, rest) = nodes.split_at_mut(1);
+    let (ln, rn) = rest.split_at_mut(left_nodes);
+    let (li, ri) = items.split_at_mut(mid);
+    let (lp, rp) = pts.split_at_mut(mid);
+    let (lid, rid) = ids.split_at_mut(mid);
+    let halves = [
+        Subtree { items: li, nodes: ln, pts: lp, ids: lid, base: base + 1, offset },
+        Subtree { items: ri, nodes: rn, pts: rp, ids: rid, base: right, offset: offset + mid },
+    ];
+    if parallel && m >= PAR_BUILD_MIN {
+        parallel::for_each_owned(halves.into(), |_, h| build(h, src, true));
+    } else {
+        for h in halves {
+            build(h, src, false);
+        }
+    }
+    let (l, r) = (&ln[0], &rn[0]);
+    let mut node = Node { lo: l.lo, hi: l.hi, start, end, right };
+    for a in 0..D {
+        node.lo[a] = node.lo[a].min(r.lo[a]);
+        node.hi[a] = node.hi[a].max(r.hi[a]);
+    }
+    root[0] = node;
 }
 
 /// Disc check against a tree: see [`KdTree::disc_free`].
@@ -729,6 +1003,15 @@ impl Support {
     pub fn query_batch(&self, xy: &[[f64; 2]]) -> Result<Vec<Option<f64>>> {
         check_rows(xy, "query points")?;
         Ok(par_map(xy, 64, |p, s| self.query_with(*p, s)))
+    }
+
+    /// Whether `p` is supported (`query(p)` is not `None`), without computing the median.
+    pub(crate) fn supported_with(&self, p: [f64; 2], s: &mut Scratch) -> bool {
+        if check_point(&p, "").is_err() {
+            return false;
+        }
+        let rho = self.radius_at(p);
+        self.tree.any_within(&p, rho * rho, &mut s.stack)
     }
 
     pub(crate) fn query_with(&self, p: [f64; 2], s: &mut Scratch) -> Option<f64> {
@@ -897,6 +1180,122 @@ mod tests {
         }
         crate::set_num_threads(2);
         assert!(runs.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    /// Checks the layout invariants: pre-order with the right child after the left subtree,
+    /// median sizes, leaves of at most `LEAF_SIZE`, tight boxes, and `ids` a permutation with
+    /// `pts` the input rows.
+    fn check_structure<const D: usize>(tree: &KdTree<D>, input: &[[f64; D]]) {
+        let n = input.len();
+        assert_eq!(tree.nodes.len(), if n == 0 { 0 } else { node_count(n) });
+        let mut seen = vec![false; n];
+        for (j, &id) in tree.ids.iter().enumerate() {
+            assert!(!seen[id as usize]);
+            seen[id as usize] = true;
+            assert_eq!(tree.pts[j], input[id as usize]);
+        }
+        fn walk<const D: usize>(t: &KdTree<D>, ni: usize, start: usize, end: usize) -> usize {
+            let node = &t.nodes[ni];
+            assert_eq!((node.start as usize, node.end as usize), (start, end));
+            let (mut lo, mut hi) = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
+            for p in &t.pts[start..end] {
+                for a in 0..D {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+            }
+            assert_eq!((node.lo, node.hi), (lo, hi), "node {ni}");
+            if node.right == LEAF {
+                assert!(end - start <= LEAF_SIZE);
+                return 1;
+            }
+            let mid = start + (end - start) / 2;
+            let left = walk(t, ni + 1, start, mid);
+            assert_eq!(node.right as usize, ni + 1 + left);
+            1 + left + walk(t, node.right as usize, mid, end)
+        }
+        if n > 0 {
+            assert_eq!(walk(tree, 0, 0, n), tree.nodes.len());
+        }
+    }
+
+    #[test]
+    fn spatial_node_count_and_layout() {
+        fn slow(m: usize) -> usize {
+            if m <= LEAF_SIZE {
+                1
+            } else {
+                1 + slow(m / 2) + slow(m - m / 2)
+            }
+        }
+        for m in 1..5000 {
+            assert_eq!(node_count(m), slow(m), "{m}");
+        }
+        let mut rng = Lcg::new(21);
+        for n in [1, 16, 17, 33, 1000, 4097] {
+            for grid in [false, true] {
+                let p2 = rand_points::<2>(&mut rng, n, 3.0, grid);
+                check_structure(&KdTree::new(&p2).unwrap(), &p2);
+                let p3 = rand_points::<3>(&mut rng, n, 3.0, grid);
+                check_structure(&KdTree::new(&p3).unwrap(), &p3);
+            }
+        }
+        // all points equal, and a huge coordinate range (keys saturate to infinities in f32)
+        let same = vec![[1.5, -2.0, 0.25]; 300];
+        check_structure(&KdTree::new(&same).unwrap(), &same);
+        let wide: Vec<[f64; 2]> = (0..500).map(|i| [(i as f64 - 250.0) * 1e140, (i % 7) as f64 * 1e-300]).collect();
+        check_structure(&KdTree::new(&wide).unwrap(), &wide);
+        let q: Vec<[f64; 2]> = (0..30).map(|i| [(i as f64 - 15.0) * 3e140, 0.0]).collect();
+        check_all(&wide, &q, 3, 1e141);
+        // f32 input: the tree holds the exact widened values
+        let f: Vec<[f32; 3]> = rand_points::<3>(&mut rng, 2000, 50.0, false).iter().map(|p| p.map(|v| v as f32)).collect();
+        let widened: Vec<[f64; 3]> = f.iter().map(|p| p.map(f64::from)).collect();
+        check_structure(&KdTree::new(&f).unwrap(), &widened);
+    }
+
+    #[test]
+    fn spatial_parallel_build_is_identical_at_any_thread_count() {
+        let mut rng = Lcg::new(8);
+        // large enough for the halves of the top levels to be built in parallel
+        let pts = rand_points::<3>(&mut rng, 5 * PAR_BUILD_MIN + 123, 20.0, false);
+        let flat: Vec<[f64; 2]> = pts.iter().map(|p| [p[0], (p[1] * 4.0).round() / 4.0]).collect();
+        let mut trees = Vec::new();
+        for t in [1, 2, 3] {
+            crate::set_num_threads(t);
+            trees.push((KdTree::new(&pts).unwrap(), KdTree::new(&flat).unwrap()));
+        }
+        crate::set_num_threads(2);
+        for (a, b) in trees.iter().zip(&trees[1..]) {
+            assert!(a.0.pts == b.0.pts && a.0.ids == b.0.ids && a.0.nodes == b.0.nodes);
+            assert!(a.1.pts == b.1.pts && a.1.ids == b.1.ids && a.1.nodes == b.1.nodes);
+        }
+        check_structure(&trees[0].0, &pts);
+        check_structure(&trees[0].1, &flat);
+    }
+
+    #[test]
+    fn spatial_large_batches_match_single_queries() {
+        // batches of at least ORDER_MIN queries run in Morton order; outputs stay in input order
+        let mut rng = Lcg::new(17);
+        let pts = rand_points::<3>(&mut rng, 20_000, 10.0, false);
+        let mut qs = rand_points::<3>(&mut rng, ORDER_MIN + 500, 12.0, true);
+        qs.extend_from_slice(&pts[..200]); // exact hits (distance 0)
+        let tree = KdTree::new(&pts).unwrap();
+        for k in [1, 8] {
+            let knn = tree.knn_batch(&qs, k).unwrap();
+            for (i, q) in qs.iter().enumerate() {
+                let got: Vec<(usize, f64)> = (0..k).map(|j| (knn.indices[i * k + j], knn.distances[i * k + j])).collect();
+                assert_eq!(got, tree.knn(q, k).unwrap());
+            }
+        }
+        let p2: Vec<[f64; 2]> = pts.iter().map(|p| [p[0], p[1]]).collect();
+        let q2: Vec<[f64; 2]> = qs.iter().map(|p| [p[0], p[1]]).collect();
+        let tree = KdTree::new(&p2).unwrap();
+        let knn = tree.knn_batch(&q2, 5).unwrap();
+        for (i, q) in q2.iter().enumerate().step_by(7) {
+            let want = brute_knn(&p2, q, 5);
+            assert_eq!((knn.indices[i * 5..i * 5 + 5].to_vec(), knn.distances[i * 5..i * 5 + 5].to_vec()), want.into_iter().unzip());
+        }
     }
 
     #[test]
