@@ -69,3 +69,27 @@ def test_closed_loop_reports_every_key(tmp_path: Path) -> None:
     assert s["replans"] <= 3 and np.isfinite(s["min_clearance_m"])
     if s["success"]:
         assert s["min_clearance_m"] >= 0.3
+
+
+def test_closed_loop_reaches_a_bench_goal_without_collision() -> None:
+    """Task 0 of ``benches/bench_navigation.py --seed 0`` (its sampler drew scene, start, yaw and goal), with the
+    shipped network, re-sensing every 2 m and a rock dropped onto the path: the goal 17.6 m away is reached and
+    no driven point comes closer than r to a ground-truth obstacle or to the rock."""
+    from tenext.data.synthetic import Scene, Sensor
+    from tenext.infer import predict
+    from tenext.models import load_default
+    from tenext.nav.closed_loop import LoopParams, run_task
+
+    model = load_default()
+    start = (-27.725632760639765, -9.916434994817212, 2.077813350269552)
+    goal = (-10.108511687702215, -10.942073682293929)
+    res = run_task(Scene(8506), start, goal, lambda pts: predict(pts, model),
+                   LoopParams(threshold=float(model.threshold), seed=0, height_band=(-10.0, 1.3)),
+                   sensor=Sensor(max_range=30.0), drop_obstacle=True)
+    assert res.success, res.reason
+    traj = np.asarray(res.trajectory)
+    assert np.hypot(*(traj[-1, :2] - goal)) <= 0.3 + 1e-9
+    assert res.min_clearance_m >= 0.3 and res.collision_class is None
+    assert res.dropped_obstacle is not None
+    rock = res.dropped_obstacle
+    assert np.min(np.hypot(traj[:, 0] - rock[0], traj[:, 1] - rock[1])) - rock[2] >= 0.3

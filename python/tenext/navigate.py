@@ -9,9 +9,10 @@ geometric, or the ground truth with --labels), RRT plans from --start to --goal 
 plus a 0.15 m tracking margin, and the Lyapunov controller drives a unicycle along the path; the
 driven trajectory is checked against the obstacles with the radius alone. Without a file the robot
 drives in a simulated scene and re-senses every 2 m (ray-cast from its pose, classified by the
-network), re-planning when its path is no longer free. DIR receives navigation.png (classes from
-above, RRT tree, path, trajectory) and summary.json (success, path, trajectory, path_length_m,
-plan_time_s, nodes_expanded, control_steps, min_clearance_m, replans).
+network; patches of lost rays, such as water, count as hazards), re-planning when its path or the
+controller's predicted trajectory along it is no longer clear (`tenext.nav.closed_loop`). DIR
+receives navigation.png (classes from above, RRT tree, path, trajectory) and summary.json (success,
+path, trajectory, path_length_m, plan_time_s, nodes_expanded, control_steps, min_clearance_m, replans).
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, floa
         raise ValueError(f"goal ({gx:g}, {gy:g}) is outside the scan's traversable extent "
                          f"x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m")
     t0 = time.perf_counter()
-    plan = _core.plan_rrt(np.ascontiguousarray(world.obstacles_xy), np.ascontiguousarray(world.traversable_xyz),
+    plan = _core.plan_rrt(world.planning_obstacles(), np.ascontiguousarray(world.traversable_xyz),
                           start[:2], (gx, gy), robot_radius=params.robot_radius, margin=params.margin, step=params.step,
                           goal_bias=params.goal_bias, goal_tolerance=params.controller.goal_tolerance,
                           max_iterations=params.max_iterations, seed=params.seed, shortcut=True)
@@ -179,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     assert world is not None
     summary = result.summary()
     args.out.mkdir(parents=True, exist_ok=True)
-    write_navigation_png(args.out / "navigation.png", world.traversable_xyz, world.obstacles_xy,
+    write_navigation_png(args.out / "navigation.png", world.traversable_xyz, world.planning_obstacles(),
                          tree_nodes=result.tree_nodes, tree_parents=result.tree_parents,
                          planned=np.asarray(result.path).reshape(-1, 3), driven=np.asarray(result.trajectory).reshape(-1, 3),
                          start=start[:2], goal=tuple(args.goal),

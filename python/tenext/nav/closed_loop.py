@@ -7,6 +7,22 @@ re-plans when the rest of its path fails the swept check. Optionally an obstacle
 path ahead during the drive, which only the next scan reveals. The driven trajectory is checked
 against the scene's ground truth with the robot radius ``r`` (no tracking margin).
 
+What makes the loop hold up against a classifier that is sometimes wrong and a sensor that sees
+little of some hazards:
+
+- Patches where many rays do not come back (water) are hazards whatever the classifier says
+  (`tenext.nav.returns`): a network that sees only x, y, z calls flat water traversable.
+- Obstacles seen late are avoided by a wider berth first: plans are tried with ``margin +
+  extra_margin`` before the design's ``margin`` (a hazard's edge often extends a little beyond the
+  points classified non-traversable).
+- A plan is accepted only when the controller's own trajectory along it (simulated from the
+  current pose: the look-ahead cuts corners) clears the map's obstacles by ``r + check_margin``;
+  otherwise another seed, margin or a raw path is tried. After every re-sense both the rest of the
+  path (with ``r + margin``) and the predicted trajectory are checked again.
+- A goal closer than that to an obstacle is replaced by a stand-in within 0.2 m of it; the scene's
+  edge bounds the planner; the sensor's blind zone is assumed ground only at the start.
+- Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
+
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
 """
 
@@ -23,6 +39,7 @@ import numpy as np
 
 from tenext import _core
 from tenext.nav.controller import ControllerParams, Pose, control, lookahead_target, unicycle_step
+from tenext.nav.returns import low_return_hazards
 from tenext.nav.world import TraversabilityMap, to_world
 
 __all__ = ["LoopParams", "TaskResult", "ground_truth_obstacles", "run_task"]
@@ -30,10 +47,22 @@ __all__ = ["LoopParams", "TaskResult", "ground_truth_obstacles", "run_task"]
 Classifier = Callable[[np.ndarray], np.ndarray]
 """Sensor-frame points (N, 4) -> traversability probability per point (NaN = unclassified)."""
 
+_AT_END = 0.01
+"""A path that ends at (a stand-in for) the goal is driven to within this of its end before the loop gives up on it."""
+
 
 @dataclass(frozen=True)
 class LoopParams:
-    """Knobs of the closed loop (planner and controller defaults from DESIGN.md section 7)."""
+    """Knobs of the closed loop (planner and controller defaults from DESIGN.md section 7).
+
+    ``check_margin``: a plan is driven only if the simulated trajectory along it keeps
+    ``robot_radius + check_margin`` from every mapped obstacle (``fallback_margin`` when no plan
+    does). ``extra_margin``: the first plans use ``margin + extra_margin``. ``plan_attempts``: plans
+    tried per re-plan (other seeds, margins, no shortcutting) before giving up. ``low_returns``: treat
+    patches of lost rays as hazards (`tenext.nav.returns`). ``hazard_cells``: fill gaps between sparse
+    non-traversable points (`TraversabilityMap.hazard_cell`; 0, the default, switches it off: on 20
+    bench tasks it changed nothing once water was handled).
+    """
 
     robot_radius: float = 0.3
     margin: float = 0.15
@@ -43,10 +72,16 @@ class LoopParams:
     seed: int = 0
     shortcut: bool = True
     resense_every: float = 2.0
-    max_replans: int = 30
-    max_control_steps: int = 6_000
+    max_replans: int = 40
+    max_control_steps: int = 8_000
     threshold: float = 0.5
     height_band: tuple[float, float] | None = None
+    check_margin: float = 0.15
+    fallback_margin: float = 0.05
+    extra_margin: float = 0.15
+    plan_attempts: int = 6
+    low_returns: bool = True
+    hazard_cells: float = 0.0
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -68,12 +103,21 @@ class TaskResult:
     tree_nodes: np.ndarray | None = field(default=None, repr=False)
     tree_parents: np.ndarray | None = field(default=None, repr=False)
     world: TraversabilityMap | None = field(default=None, repr=False)
+    collision_class: int | None = None
+    """The ground-truth class of the obstacle the trajectory came closest to, when closer than ``r``."""
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready dict (no arrays)."""
         keys = ("success", "reason", "path", "trajectory", "path_length_m", "plan_time_s", "nodes_expanded", "control_steps",
-                "min_clearance_m", "replans", "dropped_obstacle")
+                "min_clearance_m", "replans", "dropped_obstacle", "collision_class")
         return {k: getattr(self, k) for k in keys}
+
+
+def _truth_mask(labels_to_binary: Callable[[np.ndarray], np.ndarray], points_world: np.ndarray, classes: np.ndarray,
+                ground_z: np.ndarray, max_height: float) -> np.ndarray:
+    truth = labels_to_binary(classes)
+    low = np.asarray(points_world)[:, 2] - ground_z < max_height
+    return (truth == 0) & low
 
 
 def ground_truth_obstacles(labels_to_binary: Callable[[np.ndarray], np.ndarray], points_world: np.ndarray,
@@ -82,22 +126,173 @@ def ground_truth_obstacles(labels_to_binary: Callable[[np.ndarray], np.ndarray],
 
     The height cut leaves out tree canopy, which overhangs traversable ground the robot may drive under.
     """
-    truth = labels_to_binary(classes)
-    low = np.asarray(points_world)[:, 2] - ground_z < max_height
-    return np.asarray(points_world)[(truth == 0) & low][:, :2]
+    return np.asarray(points_world)[_truth_mask(labels_to_binary, points_world, classes, ground_z, max_height)][:, :2]
 
 
-def _plan(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int) -> dict[str, Any]:
-    """RRT on the current map; when the robot has drifted inside the tracking margin, plan with the bare radius."""
-    for margin in (p.margin, 0.0):
-        result = _core.plan_rrt(np.ascontiguousarray(world.obstacles_xy), np.ascontiguousarray(world.traversable_xyz),
-                                (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
-                                robot_radius=p.robot_radius, margin=margin, step=p.step, goal_bias=p.goal_bias,
-                                goal_tolerance=p.controller.goal_tolerance, max_iterations=p.max_iterations, seed=seed,
-                                shortcut=p.shortcut, sensor_origin=world.sensor_xy)
-        if result["success"] or not str(result["reason"]).startswith("start is in collision"):
-            break
+@dataclass
+class _Plan:
+    """A plan the loop may drive: its path, whether it ends short of the goal, its predicted trajectory."""
+
+    path: np.ndarray
+    partial: bool
+    slack: float
+    result: dict[str, Any]
+
+
+def _rrt(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
+         shortcut: bool, bounds: tuple[float, float, float, float] | None) -> dict[str, Any]:
+    return _core.plan_rrt(world.planning_obstacles(), np.ascontiguousarray(world.traversable_xyz),
+                          (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
+                          robot_radius=p.robot_radius, margin=margin, step=p.step, goal_bias=p.goal_bias,
+                          goal_tolerance=p.controller.goal_tolerance, max_iterations=p.max_iterations, seed=seed,
+                          shortcut=shortcut, sensor_origin=world.sensor_xy, bounds=bounds)
+
+
+def _plan(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float | None = None,
+          shortcut: bool | None = None, bounds: tuple[float, float, float, float] | None = None) -> dict[str, Any]:
+    """RRT on the current map, with the bare radius when the start or goal lies within the margin of an obstacle.
+
+    That happens when the robot has drifted inside the margin or an obstacle stands near the goal; the
+    trajectory check still applies.
+    """
+    margin = p.margin if margin is None else margin
+    shortcut = p.shortcut if shortcut is None else shortcut
+    result = _rrt(world, start, goal, p, seed, margin, shortcut, bounds)
+    reason = str(result["reason"])
+    if not result["success"] and margin > 0 and ("start is in collision" in reason or "goal is in collision" in reason):
+        result = _rrt(world, start, goal, p, seed, 0.0, shortcut, bounds)
     return result
+
+
+def _substitute_goal(world: TraversabilityMap, goal: np.ndarray, p: LoopParams) -> np.ndarray:
+    """The goal, or a stand-in when an obstacle lies within ``r + check_margin`` of it.
+
+    The stand-in is the point within 0.2 m of the goal farthest from every obstacle: reaching it puts the
+    robot within the goal tolerance.
+    """
+    tree = world.obstacle_tree()
+    if len(tree) == 0 or tree.nearest_distance(goal.reshape(1, 2))[0] >= p.robot_radius + p.check_margin:
+        return goal
+    reach = max(0.0, p.controller.goal_tolerance - 0.1)
+    ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    cand = np.vstack([goal] + [goal + rr * np.column_stack([np.cos(ang), np.sin(ang)]) for rr in (0.5 * reach, reach)])
+    d = tree.nearest_distance(np.ascontiguousarray(cand))
+    return cand[int(np.argmax(d))]
+
+
+def _advance(state: Pose, path_xy: np.ndarray, progress: float, ctrl: ControllerParams) -> tuple[Pose, float]:
+    """One control step along ``path_xy`` (the look-ahead target, the control law, the unicycle)."""
+    look = lookahead_target(path_xy, (state.x, state.y), ctrl.lookahead, progress=progress, max_advance=ctrl.lookahead)
+    cmd = control(state, look.target, ctrl)
+    return unicycle_step(state, cmd.v, cmd.w, ctrl.dt), look.progress
+
+
+def _predict(state: Pose, path_xy: np.ndarray, goal: np.ndarray, ctrl: ControllerParams, progress: float = 0.0,
+             max_steps: int = 4000, partial: bool = True) -> np.ndarray:
+    """The positions the loop will drive along ``path_xy`` from ``state`` (the loop is deterministic).
+
+    Stops within the goal tolerance of the goal, or of the path's end when the path is ``partial``.
+    """
+    out = [(state.x, state.y)]
+    end = path_xy[-1]
+    tol = ctrl.goal_tolerance
+    stop_at_end = tol if partial else _AT_END
+    for _ in range(max_steps):
+        if math.hypot(goal[0] - state.x, goal[1] - state.y) <= tol:
+            break
+        if math.hypot(end[0] - state.x, end[1] - state.y) <= stop_at_end:
+            break
+        state, progress = _advance(state, path_xy, progress, ctrl)
+        out.append((state.x, state.y))
+    return np.asarray(out)
+
+
+def _trajectory_slack(world: TraversabilityMap, xy: np.ndarray, p: LoopParams, end: np.ndarray | None = None) -> float:
+    """How far the predicted positions stay outside ``r + check_margin`` of every mapped obstacle (< 0: inside).
+
+    Within a metre of where the robot stands, or of the path's ``end``, a point is held only to the
+    clearance of that place (never less than ``r``): a robot that stands near an obstacle seen late must
+    be able to leave, and a goal may lie closer than the margin to an obstacle. The path itself is on
+    known ground.
+    """
+    tree = world.obstacle_tree()
+    if len(tree) == 0:
+        return math.inf
+    q = np.ascontiguousarray(xy)
+    d = tree.nearest_distance(q)
+    full = p.robot_radius + p.check_margin
+    need = np.full(d.shape, full)
+    places = [(q[0], float(d[0]))]
+    if end is not None:
+        places.append((end, float(tree.nearest_distance(np.ascontiguousarray(end.reshape(1, 2)))[0])))
+    for at, clear in places:
+        near = np.hypot(q[:, 0] - at[0], q[:, 1] - at[1]) <= 1.0
+        need[near] = np.minimum(need[near], max(p.robot_radius, min(full, clear - 0.01)))
+    return float(np.min(d - need))
+
+
+def _bounds(world: TraversabilityMap, limits: tuple[float, float, float, float] | None, start: np.ndarray,
+            goal: np.ndarray) -> tuple[float, float, float, float] | None:
+    """The planner's sampling box: the known ground (as the planner's default) clipped to the scene's extent."""
+    if limits is None or world.traversable_xyz.shape[0] == 0:
+        return None
+    pts = np.vstack([world.traversable_xyz[:, :2], start.reshape(1, 2), goal.reshape(1, 2)])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    b = (max(lo[0], limits[0]), min(hi[0], limits[1]), max(lo[1], limits[2]), min(hi[1], limits[3]))
+    inside = limits[0] <= min(start[0], goal[0]) and max(start[0], goal[0]) <= limits[1] and \
+        limits[2] <= min(start[1], goal[1]) and max(start[1], goal[1]) <= limits[3]
+    return (float(b[0]), float(b[1]), float(b[2]), float(b[3])) if inside and b[0] < b[1] and b[2] < b[3] else None
+
+
+def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: LoopParams, seed: int,
+                  bounds: tuple[float, float, float, float] | None,
+                  max_steps: int) -> tuple[_Plan | None, dict[str, Any], float, int]:
+    """Plan, simulate the controller along the plan, and accept the plan if the trajectory stays clear.
+
+    Clear: ``r + check_margin`` from the mapped obstacles (`_trajectory_slack`). Tried in turn: the
+    wider margin (twice), then the design's margin with and without shortcutting, each with its own
+    seed; failing all, the best plan is taken if it keeps ``r + fallback_margin``.
+
+    Returns (the plan or None, the last planner result, planning seconds, nodes expanded).
+    """
+    here = np.array([state.x, state.y])
+    known = _known_goal(world, goal)
+    target = _substitute_goal(world, known, p)
+    bounds = _bounds(world, bounds, here, target)
+    wide = p.margin + p.extra_margin
+    variants = [(wide, p.shortcut), (wide, p.shortcut), (p.margin, p.shortcut), (p.margin, False), (p.margin, p.shortcut),
+                (p.margin, False)]
+    best: _Plan | None = None
+    last: dict[str, Any] = {}
+    secs, nodes = 0.0, 0
+    for k in range(max(1, p.plan_attempts)):
+        margin, shortcut = variants[k % len(variants)]
+        t0 = time.perf_counter()
+        result = _plan(world, here, target, p, seed + 7919 * k, margin, shortcut, bounds)
+        secs += time.perf_counter() - t0
+        nodes += int(result["nodes_expanded"])
+        last = result
+        partial = not result["success"] or bool(np.any(known != goal))
+        if result["success"]:
+            path = np.asarray(result["path"], dtype=np.float64)
+        else:
+            # Receding horizon: the goal lies in space not seen yet (unknown is not free), so drive to
+            # the explored node nearest to it, look again, and plan again.
+            path = _toward_goal(result, goal, here)
+            if path is None:
+                if "iteration cap" not in str(result["reason"]) and k >= 1:
+                    break  # start or goal invalid: another seed will not help
+                continue
+        ahead = _predict(state, path[:, :2], goal, p.controller, max_steps=max_steps, partial=partial)
+        slack = _trajectory_slack(world, ahead, p, path[-1, :2])
+        plan = _Plan(path, partial, slack, result)
+        if slack >= 0:
+            return plan, result, secs, nodes
+        if best is None or slack > best.slack:
+            best = plan
+    if best is not None and best.slack >= p.fallback_margin - p.check_margin:
+        return best, last, secs, nodes
+    return None, last, secs, nodes
 
 
 def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, float], classify: Classifier,
@@ -114,20 +309,35 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     p = params or LoopParams()
     sensor = sensor or Sensor(max_range=30.0)
     to_binary = labels_to_binary or load_label_map("synthetic").binarize
-    world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band)
-    truth_xy = [np.zeros((0, 2))]
+    world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells)
+    truth_xy: list[np.ndarray] = [np.zeros((0, 2))]
+    truth_cls: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     goal_xy = np.asarray(goal, dtype=np.float64)
+    half = getattr(getattr(scene, "params", None), "half_size", None)
+    bounds = None if half is None else (-half + p.robot_radius, half - p.robot_radius, -half + p.robot_radius,
+                                        half - p.robot_radius)
 
-    def sense(pose: Pose) -> None:
+    def sense(pose: Pose, first: bool = False) -> None:
         pts, cls = scene.scan(sensor, pose=(pose.x, pose.y, pose.psi))
         z0 = float(scene.ground(np.array(pose.x), np.array(pose.y))) + sensor.height
         pw = to_world(pts, (pose.x, pose.y, pose.psi), z0)
-        world.add_scan(pw, classify(pts), (pose.x, pose.y))
-        world.add_blind_zone((pose.x, pose.y))
-        truth_xy.append(ground_truth_obstacles(to_binary, pw, cls, scene.ground(pw[:, 0], pw[:, 1])))
+        prob = np.array(classify(pts), dtype=np.float64)
+        if p.low_returns:
+            low = low_return_hazards(pts, sensor)
+            prob[low.returned] = 0.0
+            pw_all = np.vstack([pw, to_world(low.lost_points, (pose.x, pose.y, pose.psi), z0)])
+            prob = np.concatenate([prob, np.zeros(low.lost_points.shape[0])])
+        else:
+            pw_all = pw
+        world.add_scan(pw_all, prob, (pose.x, pose.y))
+        if first:
+            world.add_blind_zone((pose.x, pose.y))
+        mask = _truth_mask(to_binary, pw, cls, scene.ground(pw[:, 0], pw[:, 1]), 1.5)
+        truth_xy.append(pw[mask][:, :2])
+        truth_cls.append(cls[mask].astype(np.int64))
 
     state = Pose(*map(float, start))
-    sense(state)
+    sense(state, first=True)
     plan_time, nodes, replans, steps = 0.0, 0, 0, 0
     trajectory = [[state.x, state.y, float(scene.ground(np.array(state.x), np.array(state.y)))]]
     dropped: list[float] | None = None
@@ -136,40 +346,29 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     reason = "max_steps"
     success = False
     while replans <= p.max_replans:
-        t0 = time.perf_counter()
-        target = _known_goal(world, goal_xy)
-        result = _plan(world, np.array([state.x, state.y]), target, p, p.seed + replans)
-        plan_time += time.perf_counter() - t0
-        nodes += int(result["nodes_expanded"])
-        partial = not result["success"] or bool(np.any(target != goal_xy))
-        if partial:
-            # Receding horizon: the goal lies in space not seen yet (unknown is not free), so drive to
-            # the explored node nearest to it, look again, and plan again.
-            frontier = (np.asarray(result["path"], dtype=np.float64) if result["success"]
-                        else _toward_goal(result, goal_xy, np.array([state.x, state.y])))
-            if frontier is None:
-                reason = f"no path: {result['reason']}"
-                break
-            path = frontier
-        else:
-            path = np.asarray(result["path"], dtype=np.float64)
+        plan, result, secs, n = _plan_checked(world, state, goal_xy, p, p.seed + 101 * replans, bounds,
+                                              max(1, p.max_control_steps - steps))
+        plan_time += secs
+        nodes += n
+        if plan is None:
+            why = result.get("reason", "no plan") if result else "no plan"
+            reason = f"no path: {why}" if not result.get("success", False) else "no path: no plan's trajectory stays clear"
+            break
+        path, partial = plan.path, plan.partial
         path_xy = path[:, :2]
         if drop_obstacle and dropped is None and not partial and path.shape[0] >= 2:
-            dropped = _drop_on_path(scene, path_xy, state)
+            dropped = _drop_on_path(scene, path_xy, state, p.resense_every)
         progress, since_sense, need_replan = 0.0, 0.0, False
         while steps < p.max_control_steps:
-            look = lookahead_target(path_xy, (state.x, state.y), p.controller.lookahead, progress=progress,
-                                    max_advance=p.controller.lookahead)
-            progress = look.progress
             if math.hypot(goal_xy[0] - state.x, goal_xy[1] - state.y) <= p.controller.goal_tolerance:
                 success, reason = True, "goal"
                 break
-            if partial and math.hypot(path_xy[-1, 0] - state.x, path_xy[-1, 1] - state.y) <= p.controller.goal_tolerance:
-                sense(state)
+            at_end = p.controller.goal_tolerance if partial else _AT_END
+            if math.hypot(path_xy[-1, 0] - state.x, path_xy[-1, 1] - state.y) <= at_end:
+                sense(state)  # the end of a partial path (or of a stand-in goal's): look again, plan again
                 need_replan = True
                 break
-            cmd = control(state, look.target, p.controller)
-            nxt = unicycle_step(state, cmd.v, cmd.w, p.controller.dt)
+            nxt, progress = _advance(state, path_xy, progress, p.controller)
             since_sense += math.hypot(nxt.x - state.x, nxt.y - state.y)
             state = nxt
             steps += 1
@@ -181,18 +380,24 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
                 if partial or not world.path_free(rest, p.robot_radius + p.margin):
                     need_replan = True
                     break
+                ahead = _predict(state, path_xy, goal_xy, p.controller, progress, max(1, p.max_control_steps - steps), partial)
+                if _trajectory_slack(world, ahead, p, path_xy[-1]) < 0:
+                    need_replan = True
+                    break
         if success or not need_replan:
             break
         replans += 1
     else:
-        reason = "too many re-plans"
+        reason, replans = "too many re-plans", p.max_replans
     traj = np.asarray(trajectory)
     truth = np.vstack(truth_xy)
-    clearance = _clearance(traj[:, :2], truth, scene, dropped)
+    clearance, cls_hit = _clearance(traj[:, :2], truth, np.concatenate(truth_cls), dropped)
+    if clearance >= p.robot_radius:
+        cls_hit = None
     if success and clearance < p.robot_radius:
         success, reason = False, f"collision (clearance {clearance:.3f} m < r = {p.robot_radius} m)"
     return TaskResult(success, reason, path.tolist(), traj.tolist(), float(result.get("path_length", 0.0)), plan_time, nodes,
-                      steps, clearance, replans, dropped, result.get("tree_nodes"), result.get("tree_parents"), world)
+                      steps, clearance, replans, dropped, result.get("tree_nodes"), result.get("tree_parents"), world, cls_hit)
 
 
 def _known_goal(world: TraversabilityMap, goal: np.ndarray) -> np.ndarray:
@@ -225,28 +430,41 @@ def _next_vertex(path_xy: np.ndarray, progress: float) -> int:
     return int(min(len(path_xy) - 1, np.searchsorted(cum, progress, side="right")))
 
 
-def _clearance(traj_xy: np.ndarray, truth_xy: np.ndarray, scene: Any, dropped: list[float] | None) -> float:
-    """Smallest distance from the trajectory to a ground-truth obstacle point or a dropped obstacle's disc."""
-    best = math.inf
+def _clearance(traj_xy: np.ndarray, truth_xy: np.ndarray, truth_cls: np.ndarray,
+               dropped: list[float] | None) -> tuple[float, int | None]:
+    """Smallest distance from the trajectory to a ground-truth obstacle point or the dropped rock, and its class.
+
+    The dropped rock is class 23 (rock).
+    """
+    best, cls = math.inf, None
     if truth_xy.shape[0]:
-        d = _core.KdTree(np.ascontiguousarray(truth_xy)).nearest_distance(np.ascontiguousarray(traj_xy))
-        best = float(np.min(d))
+        idx, dist = _core.KdTree(np.ascontiguousarray(truth_xy)).knn(np.ascontiguousarray(traj_xy), 1)
+        i = int(np.argmin(dist[:, 0]))
+        best, cls = float(dist[i, 0]), int(truth_cls[idx[i, 0]])
         if os.environ.get("TENEXT_NAV_DEBUG"):
-            i = int(np.argmin(d))
-            print(f"min clearance {best:.3f} m at trajectory step {i} {traj_xy[i].tolist()}")
+            print(f"min clearance {best:.3f} m at trajectory step {i} {traj_xy[i].tolist()} (class {cls})")
     if dropped is not None:
         d = np.hypot(traj_xy[:, 0] - dropped[0], traj_xy[:, 1] - dropped[1]) - dropped[2]
-        best = min(best, float(d.min()))
-    return best
+        if float(d.min()) < best:
+            best, cls = float(d.min()), 23
+    return best, cls
 
 
-def _drop_on_path(scene: Any, path_xy: np.ndarray, state: Pose) -> list[float] | None:
-    """Place a 0.6 m rock on the path 4-6 m ahead (along the path) of the robot; returns (x, y, radius)."""
+def _drop_on_path(scene: Any, path_xy: np.ndarray, state: Pose, sense_in: float = 2.0) -> list[float] | None:
+    """Place a 0.6 m rock on the path 5 m beyond where the robot senses next; returns (x, y, radius).
+
+    The robot senses next ``sense_in`` metres along the path (on a short path the rock lands 4 to 5 m
+    beyond that).
+
+    The rock appears after the scan the current plan was made from, so the next scan is the first that can
+    see it; 5 m ahead of that scan it is well in view, whereas a rock 3 m ahead of it would stand in the
+    sensor's blind zone (the lowest beam passes 0.3 m above the ground 3 m out) and only its top would show.
+    """
     seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    if cum[-1] < 7.0:
+    if cum[-1] < sense_in + 6.0:
         return None
-    s = min(5.0, cum[-1] - 2.0)
+    s = min(sense_in + 5.0, cum[-1] - 2.0)
     i = int(np.searchsorted(cum, s) - 1)
     f = (s - cum[i]) / max(seg[i], 1e-9)
     x, y = path_xy[i] + f * (path_xy[i + 1] - path_xy[i])

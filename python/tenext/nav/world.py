@@ -3,7 +3,10 @@
 Obstacles are the non-traversable points projected to xy (optionally only those within a height band
 above the local ground); support comes from the traversable points. Scans taken at different poses
 are merged in the world frame, so space the robot has seen stays known after it drives on.
-Unknown space (no support) is never free. Uses only numpy and the Rust core: no torch.
+Unknown space (no support) is never free. With ``hazard_cell`` the planner also avoids the cells
+nearer to a non-traversable point than to any traversable one (within the support radius), so it
+cannot slip between the sparse returns of a hazard seen from afar. Uses only numpy and the Rust
+core: no torch.
 """
 
 from __future__ import annotations
@@ -34,15 +37,19 @@ class TraversabilityMap:
         threshold: probability at or above which a point is traversable.
         height_band: ``(zmin, zmax)`` metres above the local ground; non-traversable points outside
             it (overhanging canopy, say) are not obstacles. None: every non-traversable point is one.
+        hazard_cell: grid cell (metres) of `hazard_points`, which close the gaps between sparse
+            non-traversable returns; 0 (the default): the obstacles are the points alone.
     """
 
     threshold: float = 0.5
     height_band: tuple[float, float] | None = None
+    hazard_cell: float = 0.0
     obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     traversable_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sensor_xy: tuple[float, float] = (0.0, 0.0)
     _tree: object | None = field(default=None, repr=False)
     _support: object | None = field(default=None, repr=False)
+    _planning: np.ndarray | None = field(default=None, repr=False)
 
     def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float]) -> None:
         """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``."""
@@ -52,7 +59,7 @@ class TraversabilityMap:
         trav = ok & (prob >= self.threshold)
         self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
         self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
-        self._support = None
+        self._support = self._planning = None
         obstacles = p[ok & ~trav]
         if self.height_band is not None and obstacles.shape[0]:
             ground = self.support().query(np.ascontiguousarray(obstacles[:, :2]))
@@ -61,7 +68,7 @@ class TraversabilityMap:
             keep = np.isnan(height) | ((height >= lo) & (height <= hi))  # no ground known: stay an obstacle
             obstacles = obstacles[keep]
         self.obstacles_xy = np.vstack([self.obstacles_xy, obstacles[:, :2]])
-        self._tree = None
+        self._tree = self._planning = None
 
     def add_blind_zone(self, xy: tuple[float, float], *, spacing: float = 0.25, max_radius: float = 6.0) -> float:
         """Mark the sensor's blind zone around the robot at ``xy`` as supported ground; return its radius.
@@ -82,18 +89,49 @@ class TraversabilityMap:
         keep = np.hypot(gx, gy) <= radius
         fill = np.column_stack([gx[keep] + xy[0], gy[keep] + xy[1], np.full(int(keep.sum()), float(np.median(ring)))])
         self.traversable_xyz = np.vstack([self.traversable_xyz, fill])
-        self._support = None
+        self._support = self._tree = self._planning = None
         return radius
 
     def add_obstacle_points(self, xy: np.ndarray) -> None:
         """Add known obstacle points (e.g. from another sensor) in xy."""
         self.obstacles_xy = np.vstack([self.obstacles_xy, np.asarray(xy, dtype=np.float64).reshape(-1, 2)])
-        self._tree = None
+        self._tree = self._planning = None
+
+    def hazard_points(self) -> np.ndarray:
+        """Centres of the ``hazard_cell`` grid cells that belong to a non-traversable point (empty when off).
+
+        A cell belongs to a non-traversable point when that point is nearer than every traversable one
+        and within the support radius (so the gap between two sparse rings of a hazard seen from afar is
+        closed up to the next traversable return, but known ground stays free).
+        """
+        c = float(self.hazard_cell)
+        obs, trav = self.obstacles_xy, self.traversable_xyz[:, :2]
+        if not c > 0 or obs.shape[0] == 0 or trav.shape[0] == 0:
+            return np.zeros((0, 2))
+        rho_obs = self.support().radius_at(np.ascontiguousarray(obs))
+        pad = float(min(np.max(rho_obs), 3.0))
+        lo = np.floor((obs.min(axis=0) - pad) / c).astype(np.int64)
+        hi = np.ceil((obs.max(axis=0) + pad) / c).astype(np.int64)
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1) * c, np.arange(lo[1], hi[1] + 1) * c, indexing="ij")
+        cells = np.ascontiguousarray(np.column_stack([gx.ravel(), gy.ravel()]))
+        d_obs = _core.KdTree(np.ascontiguousarray(obs)).nearest_distance(cells)
+        near = (d_obs > 0.5 * c) & (d_obs <= pad)
+        cells, d_obs = cells[near], d_obs[near]
+        d_trav = _core.KdTree(np.ascontiguousarray(trav)).nearest_distance(np.ascontiguousarray(cells))
+        rho = self.support().radius_at(np.ascontiguousarray(cells))
+        return cells[(d_obs < d_trav) & (d_obs <= rho)]
+
+    def planning_obstacles(self) -> np.ndarray:
+        """What the planner and the swept checks avoid: the non-traversable points plus `hazard_points`."""
+        if self._planning is None:
+            extra = self.hazard_points()
+            self._planning = np.ascontiguousarray(np.vstack([self.obstacles_xy, extra]) if extra.shape[0] else self.obstacles_xy)
+        return self._planning
 
     def obstacle_tree(self) -> _core.KdTree:
-        """The 2-D k-d tree over the obstacle points (rebuilt after new points)."""
+        """The 2-D k-d tree over `planning_obstacles` (rebuilt after new points)."""
         if self._tree is None:
-            self._tree = _core.KdTree(np.ascontiguousarray(self.obstacles_xy))
+            self._tree = _core.KdTree(np.ascontiguousarray(self.planning_obstacles()))
         return self._tree  # type: ignore[return-value]
 
     def support(self) -> _core.Support:

@@ -70,8 +70,11 @@ def get_conv_backend() -> str:
 
 @dataclass
 class MapTensors:
-    """A kernel map ready for both conv backends: the core's int32 pairs, the per-offset slices in use,
-    the fused kernels' plan and (built only if the torch backend runs) int64 index tensors."""
+    """A kernel map ready for both conv backends.
+
+    It holds the core's int32 pairs, the per-offset slices in use, the fused kernels' plan and (built
+    only if the torch backend runs) int64 index tensors.
+    """
 
     pairs_in: np.ndarray
     """int32 input row of every pair, grouped by offset."""

@@ -93,7 +93,7 @@ class CoordinateManager:
 def _swapped(down: MapTensors, n_out: int, n_in: int) -> MapTensors:
     """The transposed map from a down map: pairs swapped, then sorted by output row within each offset."""
     pin, pout = down.pairs_out.copy(), down.pairs_in.copy()
-    for k, lo, hi in down.active:
+    for _, lo, hi in down.active:
         seg = pout[lo:hi]
         if seg.size > 1 and np.any(seg[1:] < seg[:-1]):
             order = np.argsort(seg, kind="stable")

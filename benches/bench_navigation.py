@@ -1,0 +1,168 @@
+"""The closed navigation loop over random tasks in simulated scenes (issue 5's closed-loop benchmark).
+
+Each task: a scene (`tenext.data.synthetic.Scene`), a start on open ground (no ground-truth hazard
+within 4 m: the sensor's blind zone at the start is the one place the robot cannot have seen) and a
+goal 15 m or more away with no straight-line solution. A goal counts as reachable when an
+independent 8-connected grid search over the scene's ground truth (0.1 m cells: the terrain's
+surface classes plus every object footprint but tree canopy, dilated by the robot disc) connects
+start and goal. The robot classifies what it senses with the shipped network (never the ground
+truth), re-senses every 2 m, and re-plans; in every fifth task a rock is dropped onto its path.
+Obstacles are the non-traversable points up to 1.3 m above the local ground (``--height-band``): the
+robot drives under tree canopy, as the ground truth's 1.5 m cut assumes.
+
+Reports success among reachable goals, collisions (trajectory closer than r to a ground-truth
+obstacle), re-plans, and driven length over the grid-search length. Targets: >= 95% of reachable
+goals reached, zero collisions.
+
+    python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+from tenext import _core
+from tenext.data.synthetic import CELL, CLASSES, TRAVERSABLE, Scene, Sensor
+from tenext.nav.closed_loop import LoopParams, run_task
+
+R = 0.3
+
+
+def free_grid(scene: Scene, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(free mask over the scene's terrain cells, cell-centre axis) from the ground truth."""
+    n = scene.n
+    axis = np.linspace(-scene.params.half_size, scene.params.half_size, n)
+    hazard = ~np.isin(scene.surface, list(TRAVERSABLE))
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    obst = [np.column_stack([gx[hazard], gy[hazard]])]
+    for x, y, rad in scene.obstacle_footprints():
+        ang = np.linspace(0, 2 * np.pi, max(8, int(2 * np.pi * rad / CELL)), endpoint=False)
+        for rr in np.arange(rad, 0, -CELL):
+            obst.append(np.column_stack([x + rr * np.cos(ang), y + rr * np.sin(ang)]))
+        obst.append(np.array([[x, y]]))
+    tree = _core.KdTree(np.ascontiguousarray(np.vstack(obst)))
+    cells = np.ascontiguousarray(np.column_stack([gx.ravel(), gy.ravel()]))
+    free = (tree.nearest_distance(cells) >= radius).reshape(n, n)
+    return free, axis
+
+
+def grid_path_length(free: np.ndarray, axis: np.ndarray, start: np.ndarray, goal: np.ndarray) -> float:
+    """8-connected shortest path length (m) between two cells over ``free`` (inf when disconnected)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    def cell(p: np.ndarray) -> tuple[int, int]:
+        return int(np.rint((p[0] - axis[0]) / CELL)), int(np.rint((p[1] - axis[0]) / CELL))
+
+    (si, sj), (gi, gj) = cell(start), cell(goal)
+    lo_i, hi_i = max(0, min(si, gi) - 150), min(free.shape[0], max(si, gi) + 151)
+    lo_j, hi_j = max(0, min(sj, gj) - 150), min(free.shape[1], max(sj, gj) + 151)
+    sub = free[lo_i:hi_i, lo_j:hi_j]
+    h, w = sub.shape
+    idx = np.arange(h * w).reshape(h, w)
+    rows, cols, wts = [], [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        j0, j1 = max(0, -dj), w - max(0, dj)
+        a, b = sub[: h - di, j0:j1], sub[di:, j0 + dj:j1 + dj]
+        ia, ib = idx[: h - di, j0:j1], idx[di:, j0 + dj:j1 + dj]
+        ok = a & b
+        rows.append(ia[ok])
+        cols.append(ib[ok])
+        wts.append(np.full(int(ok.sum()), CELL * math.hypot(di, dj)))
+    g = coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w)).tocsr()
+    s, t = idx[si - lo_i, sj - lo_j], idx[gi - lo_i, gj - lo_j]
+    if not (sub.flat[s] and sub.flat[t]):
+        return math.inf
+    return float(dijkstra(g, directed=False, indices=s)[t])
+
+
+def sample_task(rng: np.random.Generator, scene: Scene, free: np.ndarray, axis: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """A start with no hazard within 4 m and a goal 15-25 m away, both free, with no straight-line solution."""
+    half = scene.params.half_size - 12.0
+    open4, _ = free_grid(scene, 4.0)
+    for _ in range(200):
+        start = rng.uniform(-half, half, 2)
+        i, j = (np.rint((start - axis[0]) / CELL)).astype(int)
+        if not open4[i, j]:
+            continue
+        ang, dist = rng.uniform(0, 2 * np.pi), rng.uniform(15.0, 25.0)
+        goal = start + dist * np.array([np.cos(ang), np.sin(ang)])
+        gi, gj = (np.rint((goal - axis[0]) / CELL)).astype(int)
+        if not (0 <= gi < free.shape[0] and 0 <= gj < free.shape[1] and free[gi, gj]):
+            continue
+        line = start + np.linspace(0, 1, 400)[:, None] * (goal - start)
+        li, lj = (np.rint((line - axis[0]) / CELL)).astype(int).T
+        if free[li, lj].all():
+            continue  # a straight line would do: not a planning task
+        return start, goal
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
+    ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
+                    help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
+    args = ap.parse_args(argv)
+    from tenext.infer import predict
+    from tenext.models import GeometricBaseline, load_default
+
+    if args.model == "geometric":
+        g = GeometricBaseline()
+        classify, threshold = (lambda pts: predict(pts, g)), 0.5
+    else:
+        model = load_default("sim" if args.model == "tenext-sim" else None)
+        classify, threshold = (lambda pts: predict(pts, model)), float(model.threshold)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    print(f"# closed loop, model {args.model}, robot radius {R} m, re-sense every 2 m, sensor range 30 m")
+    print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
+          f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
+    for k in range(args.tasks):
+        scene_seed = int(rng.integers(0, 10_000))
+        scene = Scene(scene_seed)
+        free, axis = free_grid(scene, R)
+        task = sample_task(rng, scene, free, axis)
+        if task is None:
+            continue
+        start, goal = task
+        grid_len = grid_path_length(free, axis, start, goal)
+        reachable = math.isfinite(grid_len)
+        t0 = time.perf_counter()
+        res = run_task(scene, (float(start[0]), float(start[1]), float(rng.uniform(-np.pi, np.pi))), tuple(goal), classify,
+                       LoopParams(threshold=threshold, seed=k, height_band=tuple(args.height_band)), sensor=Sensor(max_range=30.0),
+                       drop_obstacle=k % 5 == 0)
+        secs = time.perf_counter() - t0
+        traj = np.asarray(res.trajectory)[:, :2]
+        driven = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) if len(traj) > 1 else 0.0
+        collided = res.min_clearance_m < R
+        hit = CLASSES.get(res.collision_class, str(res.collision_class)) if collided else None
+        if collided and res.dropped_obstacle is not None and res.collision_class == 23:
+            hit = "rock (dropped or not)"
+        rows.append((reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit))
+        ratio = f"{driven / grid_len:6.2f}" if reachable and res.success else "     -"
+        print(f"{k:>4} {scene_seed:>5} {reachable!s:>5} {res.success!s:>3} {collided!s:>4} {res.replans:>7} {driven:>7.1f} "
+              f"{grid_len:>6.1f} {ratio} {res.min_clearance_m:>6.2f} {secs:>6.1f}  {res.reason[:60]}"
+              f"{f' ({hit})' if hit else ''}", flush=True)
+    reach = [r for r in rows if r[0]]
+    ok = [r for r in reach if r[1]]
+    ratios = [r[4] for r in ok if r[4] is not None]
+    print(f"\n{len(rows)} tasks, {len(reach)} reachable; reached {len(ok)}/{len(reach)} "
+          f"({100 * len(ok) / max(1, len(reach)):.0f}%, target >= 95%); collisions {sum(r[2] for r in rows)} (target 0); "
+          f"median re-plans {statistics.median([r[3] for r in rows]) if rows else 0}; "
+          f"median driven / grid length {statistics.median(ratios) if ratios else float('nan'):.2f}")
+    hits = [r[5] for r in rows if r[2]]
+    if hits:
+        print("collisions by ground-truth class hit: " + ", ".join(f"{c} {hits.count(c)}" for c in sorted(set(hits))))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
