@@ -73,10 +73,9 @@ def _classifier(args: argparse.Namespace) -> tuple[Any, float]:
 
 def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, float, float]) -> Any:
     """Plan and drive on one classified scan (no re-sensing: the scan is all there is)."""
-    from tenext import _core
     from tenext.data import load_label_map, read_label
     from tenext.data.formats import read_cloud_file
-    from tenext.nav.closed_loop import TaskResult
+    from tenext.nav.closed_loop import TaskResult, plan_on_map
     from tenext.nav.controller import follow_path
     from tenext.nav.world import TraversabilityMap
 
@@ -99,10 +98,7 @@ def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, floa
         raise ValueError(f"goal ({gx:g}, {gy:g}) is outside the scan's traversable extent "
                          f"x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m")
     t0 = time.perf_counter()
-    plan = _core.plan_rrt(world.planning_obstacles(), np.ascontiguousarray(world.traversable_xyz),
-                          start[:2], (gx, gy), robot_radius=params.robot_radius, margin=params.margin, step=params.step,
-                          goal_bias=params.goal_bias, goal_tolerance=params.controller.goal_tolerance,
-                          max_iterations=params.max_iterations, seed=params.seed, shortcut=True)
+    plan = plan_on_map(world, np.asarray(start[:2]), np.array([gx, gy]), params, params.seed, params.margin, shortcut=True)
     plan_time = time.perf_counter() - t0
     if not plan["success"]:
         return TaskResult(False, f"no path: {plan['reason']}", [], [list(start[:2]) + [0.0]], 0.0, plan_time,

@@ -139,8 +139,9 @@ class _Plan:
     result: dict[str, Any]
 
 
-def _rrt(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
-         shortcut: bool, bounds: tuple[float, float, float, float] | None) -> dict[str, Any]:
+def plan_on_map(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
+                shortcut: bool, bounds: tuple[float, float, float, float] | None = None) -> dict[str, Any]:
+    """One `tenext._core.plan_rrt` call on the map with the loop's parameters (the one place that spells them out)."""
     return _core.plan_rrt(world.planning_obstacles(), np.ascontiguousarray(world.traversable_xyz),
                           (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
                           robot_radius=p.robot_radius, margin=margin, step=p.step, goal_bias=p.goal_bias,
@@ -157,10 +158,10 @@ def _plan(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: Loop
     """
     margin = p.margin if margin is None else margin
     shortcut = p.shortcut if shortcut is None else shortcut
-    result = _rrt(world, start, goal, p, seed, margin, shortcut, bounds)
+    result = plan_on_map(world, start, goal, p, seed, margin, shortcut, bounds)
     reason = str(result["reason"])
     if not result["success"] and margin > 0 and ("start is in collision" in reason or "goal is in collision" in reason):
-        result = _rrt(world, start, goal, p, seed, 0.0, shortcut, bounds)
+        result = plan_on_map(world, start, goal, p, seed, 0.0, shortcut, bounds)
     return result
 
 
