@@ -19,7 +19,9 @@ __all__ = ["atomic_path"]
 def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it to ``target``, else delete it.
 
-    ``suffix`` keeps writers that pick a format from the extension (matplotlib, numpy) happy.
+    ``suffix`` keeps writers that pick a format from the extension (matplotlib, numpy) happy. An
+    `OSError` while writing (a full disk, a file-size limit) is re-raised naming ``target`` rather
+    than the hidden temporary name, so the user learns which output could not be written.
     """
     dst = Path(target)
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -27,7 +29,10 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     os.close(fd)
     tmp = Path(name)
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as e:
+            raise OSError(e.errno, f"cannot write {dst}: {e.strerror or e}") from e
         mask = os.umask(0)
         os.umask(mask)
         os.chmod(tmp, 0o666 & ~mask)

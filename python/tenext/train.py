@@ -37,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScanFileError, CheckpointError, ValueError) as e:
         print(f"tenext.train: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # e.g. the disk filled up while writing a checkpoint
+        print(f"tenext.train: error: {e}", file=sys.stderr)
+        return 1
     if os.environ.get("RANK", "0") != "0":  # under torchrun only rank 0 reports
         return 0
     print(f"best validation F1 {result.best_f1:.4f} at threshold {result.best_threshold:.3f} after "

@@ -270,8 +270,11 @@ def main(argv: list[str] | None = None) -> int:
             summary["metrics"] = {**m.as_dict(), "auc_pr": pooled.average_precision()}
         from tenext._atomic import atomic_path
 
-        with atomic_path(args.out / "summary.json") as tmp:
-            tmp.write_text(json.dumps(summary, indent=2))
+        try:
+            with atomic_path(args.out / "summary.json") as tmp:
+                tmp.write_text(json.dumps(summary, indent=2))
+        except OSError as e:
+            return fail(str(e))
     if not rows:
         return fail(f"no scan could be classified ({len(failures)} failed)") if failures else fail("no scans found")
     return 1 if failures else 0

@@ -8,6 +8,7 @@ file intact.
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -29,17 +30,27 @@ def _umask() -> int:
 
 
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
-    """Write ``state`` to ``path`` atomically (temp file + rename)."""
+    """Write ``state`` to ``path`` atomically (temp file + rename).
+
+    Raises `OSError` naming ``path`` when the write fails (full disk); the previous file stays as it was.
+    """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
+        # Serialise in memory first: torch's zip writer turns a failed write (full disk) into an opaque
+        # RuntimeError, whereas a plain write raises OSError with the errno.
+        buf = io.BytesIO()
+        torch.save(state, buf)
         with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
+            f.write(buf.getbuffer())
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a shipped or shared file should follow the umask
         os.replace(tmp, target)
+    except OSError as e:  # a full disk or a file-size limit: name the checkpoint, keep the previous one
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(e.errno, f"cannot write checkpoint {target}: {e.strerror or e} (the previous file is intact)") from e
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
