@@ -107,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", type=int, nargs="+", metavar="K",
+                    help="run only these task numbers (the same tasks as in the full run: every task is still drawn)")
     ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
     ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
                     help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
@@ -133,10 +135,13 @@ def main(argv: list[str] | None = None) -> int:
         if task is None:
             continue
         start, goal = task
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        if args.only is not None and k not in args.only:
+            continue
         grid_len = grid_path_length(free, axis, start, goal)
         reachable = math.isfinite(grid_len)
         t0 = time.perf_counter()
-        res = run_task(scene, (float(start[0]), float(start[1]), float(rng.uniform(-np.pi, np.pi))), tuple(goal), classify,
+        res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
                        LoopParams(threshold=threshold, seed=k, height_band=tuple(args.height_band)), sensor=Sensor(max_range=30.0),
                        drop_obstacle=k % 5 == 0)
         secs = time.perf_counter() - t0

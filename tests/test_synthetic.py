@@ -48,3 +48,28 @@ def test_scenes_mix_classes_that_height_alone_cannot_separate() -> None:
     # hazards and both kinds of low obstacles appear
     assert {11, 12, 22, 23, 21, 3}.issubset(seen), sorted(seen)
     assert 0.3 < float(np.mean(trav)) < 0.9
+
+
+def test_low_steps_are_traversable_and_high_step_edges_are_not() -> None:
+    """With only steps on gentle ground, a low step's edge stays traversable; steep cells need a high face.
+
+    The gradient would call any 0.08-0.2 m step a 45-degree face; only the faces of the high (> 0.25 m)
+    terraces, their edges (class 12) and sides, may be non-traversable.
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+    from tenext.data.synthetic import SceneParams
+
+    only_steps = SceneParams(n_hills=0, n_steps=12, n_ditches=0, n_ponds=0, n_puddles=0)
+    low_edges = high_edges = 0
+    for seed in range(4):
+        scene = Scene(seed, only_steps)
+        h = np.pad(scene.height, 2, mode="edge")
+        win = sliding_window_view(h, (5, 5))
+        local_range = win.max(axis=(2, 3)) - win.min(axis=(2, 3))
+        steep = scene.surface == 11
+        assert (local_range[steep] > 0.25).all(), "a cell near only a passable step was labelled steep slope"
+        trav = np.isin(scene.surface, list(TRAVERSABLE))
+        rise = np.abs(np.diff(scene.height, axis=0))
+        low_edges += int(((rise > 0.07) & (rise < 0.25) & trav[1:] & trav[:-1]).sum())
+        high_edges += int((scene.surface == 12).sum())
+    assert low_edges > 100 and high_edges > 0

@@ -129,6 +129,7 @@ class Scene:
             h += height * np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2 * width**2))
         # steps: terrace edges along random lines, some passable (<= 0.25 m), some not
         step_edge = np.zeros(gx.shape, dtype=bool)
+        low_rises = np.zeros_like(gx)  # the passable steps' share of h, left out of the slope test below
         for _ in range(rng.poisson(p.n_steps)):
             a = rng.uniform(0, np.pi)
             nx, ny = np.cos(a), np.sin(a)
@@ -137,9 +138,12 @@ class Scene:
             rise = rng.choice([rng.uniform(0.08, 0.2), rng.uniform(0.3, 0.8)])
             lateral = np.abs(-gx * ny + gy * nx - rng.uniform(-10, 10))
             extent = lateral < rng.uniform(5.0, 15.0)
-            h += np.where((along > 0) & extent, rise, 0.0)
+            terrace = np.where((along > 0) & extent, rise, 0.0)
+            h += terrace
             if rise > 0.25:
                 step_edge |= (np.abs(along) < 0.25) & extent
+            else:
+                low_rises += terrace
         # ditches: trenches along random segments
         ditch = np.zeros(gx.shape, dtype=bool)
         for _ in range(rng.poisson(p.n_ditches)):
@@ -173,7 +177,10 @@ class Scene:
                     h = np.where(inside, level, h)
                     water |= inside
                 surf = np.where(inside, cls, surf)
-        gy_, gx_ = np.gradient(h, CELL)
+        # Slope of the terrain without the passable steps: a 0.08-0.2 m step rises within one cell, which
+        # the gradient would otherwise call a 45-degree face and label steep, contradicting "lower steps
+        # are traversable" (a robot drives over them; the closed-loop benchmark counted them as hits).
+        gy_, gx_ = np.gradient(h - low_rises, CELL)
         slope = np.degrees(np.arctan(np.hypot(gx_, gy_)))
         hazard[slope > 25.0] = 11
         hazard[step_edge] = 12
