@@ -787,6 +787,11 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
     if params.shortcut {
         path = shortcut(path, &mut chk);
     }
+    if path.len() == 1 {
+        // The start itself is within tolerance (the goal, exactly, or its edge is blocked): a success is
+        // still a polyline of at least two points, so that callers never special-case it.
+        path.push(path[0]);
+    }
     res.success = true;
     res.reason = "reached the goal".to_string();
     res.path_length = polyline_length(&path);
@@ -1058,5 +1063,24 @@ mod limit_tests {
         assert!(far.unwrap_err().to_string().contains("wider than"));
         let params = RrtParams { step: 1e29, bounds: Some([0.0, 10.0, 0.0, 10.0]), ..RrtParams::default() };
         assert!(plan_rrt(&obstacles, &support, [1.0, 1.0], [8.0, 8.0], &params).unwrap_err().to_string().contains("step"));
+    }
+
+    /// Found by `cargo fuzz run rrt` (10-minute campaign): start exactly at the goal returned a
+    /// one-point "path"; and a start within tolerance whose straight edge to the goal is blocked.
+    #[test]
+    fn start_at_the_goal_gives_a_two_point_path() {
+        let ground: Vec<[f64; 3]> = (0..400).map(|i| [f64::from(i % 20) * 0.25, f64::from(i / 20) * 0.25, 0.0]).collect();
+        let support = Support::new(&ground, SupportParams::default()).unwrap();
+        let obstacles = KdTree::<2>::new(&[[4.0f64, 4.0]]).unwrap();
+        for shortcut in [false, true] {
+            let p = RrtParams { shortcut, ..RrtParams::default() };
+            let r = plan_rrt(&obstacles, &support, [1.0, 1.0], [1.0, 1.0], &p).unwrap();
+            assert!(r.success && r.path.len() == 2 && r.path_length == 0.0, "{:?}", r.path);
+        }
+        // within tolerance (0.3 m) of the goal, but the 0.2 m edge to it passes an obstacle
+        let wall = KdTree::<2>::new(&[[1.1f64, 1.0]]).unwrap();
+        let p = RrtParams { robot_radius: 0.05, margin: 0.0, ..RrtParams::default() };
+        let r = plan_rrt(&wall, &support, [1.0, 1.0], [1.2, 1.0], &p).unwrap();
+        assert!(r.success && r.path.len() >= 2, "{:?}", r.path);
     }
 }
