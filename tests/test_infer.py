@@ -320,3 +320,23 @@ def test_cli_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None
     assert "nope.pt" in capsys.readouterr().err
     assert main([str(tmp_path / "*.pcd"), "--out", str(tmp_path)]) == 2
     assert "no file matches" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary", "binary_compressed"])
+@pytest.mark.parametrize("edit", [("COUNT 1 1 1 1", "COUNT 1 99999999 1 1"), ("POINTS 50", "POINTS 500000000"),
+                                  ("SIZE 4 4 4 4", "SIZE 4 3 4 4")])
+def test_corrupted_pcd_header_is_rejected_before_allocation(tmp_path: Path, encoding: str, edit: tuple[str, str]) -> None:
+    """A huge COUNT once made pypcd4 allocate gigabytes (fuzzing); sizes are checked against the file first."""
+    import resource
+
+    from tenext.data.formats import read_cloud_file
+    from tenext.data.io import ScanFileError
+
+    path = write_pcd(tmp_path / "c.pcd", np.random.default_rng(0).uniform(-5, 5, (50, 3)), encoding)
+    raw = path.read_bytes()
+    assert edit[0].encode() in raw, raw[:300]
+    path.write_bytes(raw.replace(edit[0].encode(), edit[1].encode(), 1))
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ScanFileError, match=r"c\.pcd: corrupted PCD header"):
+        read_cloud_file(path)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 100 * 1024  # KiB

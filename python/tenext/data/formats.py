@@ -56,9 +56,85 @@ def _npy(path: Path) -> np.ndarray:
     return obj
 
 
+_PCD_MAX_RECORD = 1 << 20
+"""Bytes per PCD point at most (real descriptors: VFH is 308 floats, 1.2 kB)."""
+
+
+def _check_pcd_header(path: Path) -> None:
+    """Validate a PCD header's sizes against the file before pypcd4 allocates anything from them.
+
+    pypcd4 trusts ``COUNT``, ``SIZE`` and ``POINTS``: a corrupted count made it allocate gigabytes
+    (found by fuzzing). The text header is parsed here, and the body that ``POINTS`` records of the
+    declared layout need must fit in the file (binary), its compressed block (binary_compressed, whose
+    size fields are checked too), or at two bytes per value (ascii).
+    """
+    import struct
+
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(1 << 16)
+    fields: dict[str, list[str]] = {}
+    body_at = None
+    pos = 0
+    for raw in head.split(b"\n"):
+        line = raw.decode("ascii", "replace").strip()
+        pos += len(raw) + 1
+        if not line or line.startswith("#"):
+            continue
+        key, *vals = line.split()
+        fields[key.upper()] = vals
+        if key.upper() == "DATA":
+            body_at = pos
+            break
+    if body_at is None:
+        raise ScanFileError(f"{path}: not a readable PCD file (no DATA line in the first 64 kB)")
+
+    def ints(key: str) -> list[int]:
+        try:
+            return [int(v) for v in fields.get(key, [])]
+        except ValueError:
+            raise ScanFileError(f"{path}: corrupted PCD header ({key} {' '.join(fields[key])})") from None
+
+    names, sizes = fields.get("FIELDS", []), ints("SIZE")
+    counts = ints("COUNT") or [1] * len(names)
+    points = (ints("POINTS") or [0])[0]
+    problems = []
+    if not names or len(sizes) != len(names) or len(counts) != len(names):
+        problems.append(f"{len(names)} FIELDS, {len(sizes)} SIZE, {len(counts)} COUNT entries")
+    if any(sz not in (1, 2, 4, 8) for sz in sizes):
+        problems.append(f"SIZE {' '.join(map(str, sizes))}")
+    if any(not 1 <= c <= _PCD_MAX_RECORD for c in counts):
+        problems.append(f"COUNT {' '.join(map(str, counts))}")
+    record = sum(sz * c for sz, c in zip(sizes, counts, strict=False)) if not problems else 0
+    if record > _PCD_MAX_RECORD:
+        problems.append(f"a {record:,} B point record")
+    body = max(0, size - body_at)
+    kind = (fields.get("DATA") or ["?"])[0].lower()
+    if points < 0:
+        problems.append(f"POINTS {points}")
+    elif not problems:
+        if kind == "binary" and points * record > body:
+            problems.append(f"{points:,} points of {record} B")
+        elif kind == "binary_compressed":
+            with path.open("rb") as f:
+                f.seek(min(body_at, size))
+                sizes_raw = f.read(8)
+            if len(sizes_raw) < 8:
+                problems.append("the compressed block's size fields")
+            else:
+                packed, unpacked = struct.unpack("<II", sizes_raw)
+                if packed > body - 8 or unpacked != points * record or unpacked > max(packed, 1) * _LAZ_MAX_RATIO * 4:
+                    problems.append(f"{points:,} points of {record} B in a {packed:,} B compressed block")
+        elif kind == "ascii" and points * sum(counts) * 2 > body + 1:
+            problems.append(f"{points:,} ascii points")
+    if problems:
+        raise ScanFileError(f"{path}: corrupted PCD header ({', '.join(problems)} do not fit in a {size:,} B file)")
+
+
 def _pcd(path: Path) -> np.ndarray:
     from pypcd4 import PointCloud
 
+    _check_pcd_header(path)
     try:
         pc = PointCloud.from_path(path)
     except Exception as e:  # noqa: BLE001 - pypcd4 raises many types for malformed headers and bodies
