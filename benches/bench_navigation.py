@@ -110,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", type=int, nargs="+", metavar="K",
                     help="run only these task numbers (the same tasks as in the full run: every task is still drawn)")
     ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="probability below which a point is an obstacle (default: the checkpoint's)")
     ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
                     help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
     args = ap.parse_args(argv)
@@ -122,9 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         model = load_default("sim" if args.model == "tenext-sim" else None)
         classify, threshold = (lambda pts: predict(pts, model)), float(model.threshold)
+    if args.threshold is not None:
+        threshold = args.threshold
     rng = np.random.default_rng(args.seed)
     rows = []
-    print(f"# closed loop, model {args.model}, robot radius {R} m, re-sense every 2 m, sensor range 30 m")
+    print(f"# closed loop, model {args.model} (threshold {threshold:.3f}), robot radius {R} m, re-sense every 2 m, sensor range 30 m")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
     for k in range(args.tasks):

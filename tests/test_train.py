@@ -132,6 +132,11 @@ def test_every_checkpoint_kind_loads_with_weights_only(tmp_path: Path, synth_dir
         assert load_config(saved) == cfg
     rows = (result.out_dir / "metrics.csv").read_text().splitlines()
     assert rows[0].startswith("epoch,train_loss") and len(rows) == 2
+    # the simulated-scan cache is keyed by generator version and sensor columns (no stale scans)
+    from tenext.data.synthetic import GENERATOR_VERSION
+
+    assert sorted(p.name for p in (synth_dir / f"v{GENERATOR_VERSION}-c128" / "train").glob("*.bin")) == \
+        ["000000.bin", "000001.bin", "000002.bin"]
 
 
 def test_killed_mid_epoch_and_resumed_gives_the_same_weights(tmp_path: Path, synth_dir: Path) -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CLASSES", "Scene", "SceneParams", "Sensor", "TRAVERSABLE", "generate_scan", "write_scan"]
+__all__ = ["CLASSES", "GENERATOR_VERSION", "Scene", "SceneParams", "Sensor", "TRAVERSABLE", "generate_scan", "write_scan"]
 
 CLASSES: dict[int, str] = {
     0: "unlabeled", 1: "asphalt", 2: "dirt", 3: "grass", 4: "mud", 5: "puddle",
@@ -36,6 +36,12 @@ TRAVERSABLE = frozenset({1, 2, 3, 4, 5})
 """Class ids a robot may drive on (mirrors ``tenext/data/labels/synthetic.yaml``)."""
 
 CELL = 0.1  # height-field resolution, metres
+
+GENERATOR_VERSION = 2
+"""Bumped whenever a seed's scene or labels change (2: passable steps lost their steep-slope rim).
+
+Caches of simulated scans (`tenext.train`'s ``synthetic_dir``) are keyed by it, so a scan written by
+an older generator is never mistaken for the current one."""
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 
 import tenext
 from tenext.data import Augment, LidarScans, Scan, collate, crop_scan, find_scans
-from tenext.data.synthetic import Sensor, write_scan
+from tenext.data.synthetic import GENERATOR_VERSION, Sensor, write_scan
 from tenext.models import create_model
 from tenext.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tenext.training.config import TrainConfig, config_to_yaml
@@ -119,7 +119,8 @@ def _synthetic_records(cfg: TrainConfig, which: str, log: Any) -> list:
     if count == 0:
         return []
     first = d.synthetic_seed + (0 if which == "train" else d.synthetic_train)
-    folder = Path(d.synthetic_dir or Path(cfg.out_dir) / "synthetic") / which
+    # Keyed by generator version and sensor columns: the same seed gives other scans under either.
+    folder = Path(d.synthetic_dir or Path(cfg.out_dir) / "synthetic") / f"v{GENERATOR_VERSION}-c{d.synthetic_columns}" / which
     sensor = Sensor(columns=d.synthetic_columns)
     paths = []
     for k, seed in enumerate(range(first, first + count)):
