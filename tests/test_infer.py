@@ -340,3 +340,18 @@ def test_corrupted_pcd_header_is_rejected_before_allocation(tmp_path: Path, enco
     with pytest.raises(ScanFileError, match=r"c\.pcd: corrupted PCD header"):
         read_cloud_file(path)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 100 * 1024  # KiB
+
+
+@pytest.mark.parametrize("text", [False, True])
+@pytest.mark.parametrize("count", ["-1", "900000000", "x"])
+def test_corrupted_ply_counts_are_rejected_before_reading(tmp_path: Path, text: bool, count: str) -> None:
+    """``element vertex -1`` once killed the interpreter with SIGFPE inside plyfile (fuzzing)."""
+    from tenext.data.formats import read_cloud_file
+    from tenext.data.io import ScanFileError
+
+    path = write_ply(tmp_path / "c.ply", np.random.default_rng(0).uniform(-5, 5, (40, 3)), text)
+    raw = path.read_bytes()
+    assert b"element vertex 40" in raw
+    path.write_bytes(raw.replace(b"element vertex 40", b"element vertex " + count.encode(), 1))
+    with pytest.raises(ScanFileError, match=r"c\.ply: corrupted PLY header"):
+        read_cloud_file(path)

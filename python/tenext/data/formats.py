@@ -93,28 +93,29 @@ def _check_pcd_header(path: Path) -> None:
         try:
             return [int(v) for v in fields.get(key, [])]
         except ValueError:
-            raise ScanFileError(f"{path}: corrupted PCD header ({key} {' '.join(fields[key])})") from None
+            bad = " ".join(fields[key])
+            raise ScanFileError(f"{path}: corrupted PCD header: {key} {bad} is not a list of integers") from None
 
     names, sizes = fields.get("FIELDS", []), ints("SIZE")
     counts = ints("COUNT") or [1] * len(names)
     points = (ints("POINTS") or [0])[0]
     problems = []
     if not names or len(sizes) != len(names) or len(counts) != len(names):
-        problems.append(f"{len(names)} FIELDS, {len(sizes)} SIZE, {len(counts)} COUNT entries")
+        problems.append(f"{len(names)} FIELDS but {len(sizes)} SIZE and {len(counts)} COUNT entries")
     if any(sz not in (1, 2, 4, 8) for sz in sizes):
-        problems.append(f"SIZE {' '.join(map(str, sizes))}")
+        problems.append(f"SIZE {' '.join(map(str, sizes))} (each must be 1, 2, 4 or 8)")
     if any(not 1 <= c <= _PCD_MAX_RECORD for c in counts):
-        problems.append(f"COUNT {' '.join(map(str, counts))}")
+        problems.append(f"COUNT {' '.join(map(str, counts))} (each must be 1 to {_PCD_MAX_RECORD:,})")
     record = sum(sz * c for sz, c in zip(sizes, counts, strict=False)) if not problems else 0
     if record > _PCD_MAX_RECORD:
-        problems.append(f"a {record:,} B point record")
+        problems.append(f"a {record:,} B point record (at most {_PCD_MAX_RECORD:,})")
     body = max(0, size - body_at)
     kind = (fields.get("DATA") or ["?"])[0].lower()
     if points < 0:
         problems.append(f"POINTS {points}")
     elif not problems:
         if kind == "binary" and points * record > body:
-            problems.append(f"{points:,} points of {record} B")
+            problems.append(f"{points:,} points of {record} B need {points * record:,} B, the body has {body:,} B")
         elif kind == "binary_compressed":
             with path.open("rb") as f:
                 f.seek(min(body_at, size))
@@ -124,11 +125,12 @@ def _check_pcd_header(path: Path) -> None:
             else:
                 packed, unpacked = struct.unpack("<II", sizes_raw)
                 if packed > body - 8 or unpacked != points * record or unpacked > max(packed, 1) * _LAZ_MAX_RATIO * 4:
-                    problems.append(f"{points:,} points of {record} B in a {packed:,} B compressed block")
+                    problems.append(f"{points:,} points of {record} B do not match a {packed:,} B compressed block "
+                                    f"of {unpacked:,} B")
         elif kind == "ascii" and points * sum(counts) * 2 > body + 1:
-            problems.append(f"{points:,} ascii points")
+            problems.append(f"{points:,} ascii points cannot fit in a {body:,} B body")
     if problems:
-        raise ScanFileError(f"{path}: corrupted PCD header ({', '.join(problems)} do not fit in a {size:,} B file)")
+        raise ScanFileError(f"{path}: corrupted PCD header: {'; '.join(problems)}")
 
 
 def _pcd(path: Path) -> np.ndarray:
@@ -146,9 +148,60 @@ def _pcd(path: Path) -> np.ndarray:
     return np.asarray(pc.numpy(cols), dtype=np.float64)
 
 
+_PLY_TYPE_SIZES = {"char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2, "uint16": 2,
+                   "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_ply_header(path: Path) -> None:
+    """Validate a PLY header's element counts against the file before plyfile reads the body.
+
+    plyfile trusts the counts: ``element vertex -1`` in a binary file killed the whole interpreter
+    with SIGFPE inside numpy (found by fuzzing), and a huge count allocates from the header. Counts
+    must be non-negative integers whose smallest possible body (lists of length 0) fits in the file.
+    """
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(1 << 16)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return  # not a PLY header we can check: plyfile reports it
+    body = max(0, size - head.index(b"\n", end) - 1) if b"\n" in head[end:] else 0
+    binary = False
+    elements: list[tuple[str, int, int, int]] = []  # name, count, minimum bytes per element, properties
+    problems = []
+    for raw in head[:end].splitlines():
+        words = raw.decode("ascii", "replace").split()
+        if not words:
+            continue
+        if words[0] == "format" and len(words) > 1:
+            binary = words[1].startswith("binary")
+        elif words[0] == "element" and len(words) >= 3:
+            try:
+                count = int(words[2])
+            except ValueError:
+                problems.append(f"element {words[1]} has count {words[2]!r}")
+                continue
+            if not 0 <= count < 2**31:
+                problems.append(f"element {words[1]} has count {count}")
+                count = 0
+            elements.append((words[1], count, 0, 0))
+        elif words[0] == "property" and elements and len(words) >= 3:
+            name, count, nbytes, nprops = elements[-1]
+            kind = words[2] if words[1] == "list" else words[1]  # a list's minimum is its length field
+            nbytes += _PLY_TYPE_SIZES.get(kind, 1)
+            elements[-1] = (name, count, nbytes, nprops + 1)
+    need = sum(c * (b if binary else 2 * max(p, 1)) for _, c, b, p in elements)
+    if not problems and need > body + (0 if binary else 2):
+        counts = ", ".join(f"{c:,} {n}" for n, c, _, _ in elements if c)
+        problems.append(f"{counts} need at least {need:,} B of data, the file has {body:,} B")
+    if problems:
+        raise ScanFileError(f"{path}: corrupted PLY header: {'; '.join(problems)}")
+
+
 def _ply(path: Path) -> np.ndarray:
     from plyfile import PlyData
 
+    _check_ply_header(path)
     try:
         ply = PlyData.read(str(path))
         vertex = ply["vertex"]
