@@ -54,6 +54,19 @@ def test_bad_input(kitti: tuple[Path, Path], tmp_path: Path, capsys: pytest.Capt
     assert "k_w" in capsys.readouterr().err
     assert main([str(tmp_path / "missing.bin"), "--goal", "5", "0", "--out", str(tmp_path)]) == 2
     assert "missing.bin" in capsys.readouterr().err
+    assert main([str(scan), "--goal", "5", "0", "--threshold", "1.5", "--out", str(tmp_path)]) == 2
+    assert "--threshold" in capsys.readouterr().err
+
+
+def test_a_higher_threshold_turns_more_points_into_obstacles(kitti: tuple[Path, Path], tmp_path: Path) -> None:
+    scan, _ = kitti
+    counts = []
+    for t in ("0.3", "0.9"):
+        out = tmp_path / t
+        main([str(scan), "--goal", "12", "1", "--model", "geometric", "--threshold", t, "--out", str(out)])
+        summary = json.loads((out / "summary.json").read_text())
+        counts.append(summary["obstacle_points"])
+    assert counts[0] < counts[1]
 
 
 def test_closed_loop_reports_every_key(tmp_path: Path) -> None:

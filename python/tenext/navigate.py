@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="semantickitti / rellis (raw class ids), binary (tenext.infer's .label output), synthetic, or a YAML")
     ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
     ap.add_argument("--weights", help="a checkpoint instead of the shipped weights")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="traversability below which a point is an obstacle (default: the checkpoint's; "
+                         "higher is more cautious)")
     ap.add_argument("--robot-radius", type=float, default=0.3)
     ap.add_argument("--seed", type=int, default=0, help="RRT seed")
     ap.add_argument("--scene-seed", type=int, default=0, help="simulated scene when no scan is given")
@@ -66,9 +69,9 @@ def _classifier(args: argparse.Namespace) -> tuple[Any, float]:
 
     if args.model == "geometric" and not args.weights:
         g = GeometricBaseline()
-        return (lambda pts: predict(pts, g)), 0.5
+        return (lambda pts: predict(pts, g)), 0.5 if args.threshold is None else args.threshold
     model = load_model(args.weights) if args.weights else load_default("sim" if args.model == "tenext-sim" else None)
-    return (lambda pts: predict(pts, model)), float(model.threshold)
+    return (lambda pts: predict(pts, model)), float(model.threshold) if args.threshold is None else args.threshold
 
 
 def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, float, float]) -> Any:
@@ -142,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail("--start, --goal and --robot-radius must be finite numbers")
     if args.robot_radius <= 0:
         return fail(f"--robot-radius must be > 0, got {args.robot_radius}")
+    if args.threshold is not None and not 0.0 < args.threshold < 1.0:
+        return fail(f"--threshold must be between 0 and 1, got {args.threshold}")
     try:
         ctrl = ControllerParams(k_v=args.k_v, k_w=args.k_w, v_max=args.v_max, w_max=args.w_max)
     except ValueError as e:
@@ -174,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
 
     world = result.world
     assert world is not None
-    summary = result.summary()
+    summary = {**result.summary(), "threshold": world.threshold, "obstacle_points": int(world.obstacles_xy.shape[0])}
     args.out.mkdir(parents=True, exist_ok=True)
     write_navigation_png(args.out / "navigation.png", world.traversable_xyz, world.planning_obstacles(),
                          tree_nodes=result.tree_nodes, tree_parents=result.tree_parents,
