@@ -22,6 +22,11 @@ import atheris
 import numpy as np
 
 with atheris.instrument_imports():
+    # The third-party parsers too: their header handling is where the findings were, and without
+    # instrumentation libFuzzer gets no coverage feedback from them (ours imports them lazily).
+    import laspy  # noqa: F401
+    import plyfile  # noqa: F401
+    import pypcd4  # noqa: F401
     from tenext.data.formats import read_cloud_file
     from tenext.data.io import ScanFileError
     from tenext.data.pointcloud2 import decode_pointcloud2
