@@ -4,7 +4,7 @@ Each task: a scene (`tenext.data.synthetic.Scene`), a start on open ground (no g
 within 4 m: the sensor's blind zone at the start is the one place the robot cannot have seen) and a
 goal 15 m or more away with no straight-line solution. A goal counts as reachable when an
 independent 8-connected grid search over the scene's ground truth (0.1 m cells: the terrain's
-surface classes plus every object footprint but tree canopy, dilated by the robot disc) connects
+surface classes plus every object's exact footprint but tree canopy, dilated by the robot disc) connects
 start and goal. The robot classifies what it senses with the shipped network (never the ground
 truth), re-senses every 2 m, and re-plans; in every fifth task a rock is dropped onto its path.
 Obstacles are the non-traversable points up to 1.3 m above the local ground (``--height-band``): the
@@ -38,12 +38,7 @@ def free_grid(scene: Scene, radius: float) -> tuple[np.ndarray, np.ndarray]:
     axis = np.linspace(-scene.params.half_size, scene.params.half_size, n)
     hazard = ~np.isin(scene.surface, list(TRAVERSABLE))
     gx, gy = np.meshgrid(axis, axis, indexing="ij")
-    obst = [np.column_stack([gx[hazard], gy[hazard]])]
-    for x, y, rad in scene.obstacle_footprints():
-        ang = np.linspace(0, 2 * np.pi, max(8, int(2 * np.pi * rad / CELL)), endpoint=False)
-        for rr in np.arange(rad, 0, -CELL):
-            obst.append(np.column_stack([x + rr * np.cos(ang), y + rr * np.sin(ang)]))
-        obst.append(np.array([[x, y]]))
+    obst = [np.column_stack([gx[hazard], gy[hazard]]), scene.footprint_points(CELL)]  # exact shapes, not bounding discs
     tree = _core.KdTree(np.ascontiguousarray(np.vstack(obst)))
     cells = np.ascontiguousarray(np.column_stack([gx.ravel(), gy.ravel()]))
     free = (tree.nearest_distance(cells) >= radius).reshape(n, n)

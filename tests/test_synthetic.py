@@ -73,3 +73,21 @@ def test_low_steps_are_traversable_and_high_step_edges_are_not() -> None:
         low_edges += int(((rise > 0.07) & (rise < 0.25) & trav[1:] & trav[:-1]).sum())
         high_edges += int((scene.surface == 12).sum())
     assert low_edges > 100 and high_edges > 0
+
+
+def test_footprint_points_match_what_the_rays_hit() -> None:
+    """Every ray hit on an obstacle (not canopy) lies over its exact footprint, which is smaller than the bounding discs."""
+    from tenext.data.synthetic import CELL
+
+    scene = Scene(2)
+    pts, cls = scene.scan(Sensor(beams=32, columns=512, max_range=30.0))
+    fp = scene.footprint_points()
+    obj = np.isin(cls, [20, 22, 23, 24, 25, 26, 27, 28])
+    assert obj.sum() > 100
+    from tenext import _core
+
+    world = np.ascontiguousarray(pts[obj, :2], dtype=np.float64)  # taken at the origin, yaw 0: sensor xy = world xy
+    d = _core.KdTree(np.ascontiguousarray(fp)).nearest_distance(world)
+    assert np.percentile(d, 99) <= 1.5 * CELL  # fill spacing plus range noise
+    disc_area = sum(np.pi * r * r for _, _, r in scene.obstacle_footprints())
+    assert fp.shape[0] * CELL * CELL < 0.8 * disc_area

@@ -262,6 +262,42 @@ class Scene:
         out += [(float(c[0]), float(c[1]), float(np.hypot(hf[0], hf[1]))) for c, hf, _, _ in self.objects.boxes]
         return out
 
+    def footprint_points(self, spacing: float = CELL) -> np.ndarray:
+        """Points (x, y) ``spacing`` apart filling every obstacle's exact footprint (tree canopy excluded).
+
+        Cylinders are discs, ellipsoids axis-aligned ellipses, boxes rotated rectangles: unlike the
+        bounding discs of `obstacle_footprints`, a 12 m wall covers a 12 x 0.3 m strip, not a 6 m disc.
+        """
+        out: list[np.ndarray] = [np.zeros((0, 2))]
+
+        def fill(hx: float, hy: float) -> np.ndarray:
+            """A grid at most ``spacing`` apart over [-hx, hx] x [-hy, hy], edges included."""
+            u = np.linspace(-hx, hx, max(2, int(np.ceil(2 * hx / spacing)) + 1))
+            v = np.linspace(-hy, hy, max(2, int(np.ceil(2 * hy / spacing)) + 1))
+            gu, gv = np.meshgrid(u, v, indexing="ij")
+            return np.column_stack([gu.ravel(), gv.ravel()])
+
+        def outline(ax: float, by: float) -> np.ndarray:
+            """Points at most ``spacing`` apart on the ellipse with semi-axes ax, by."""
+            t = np.linspace(0, 2 * np.pi, max(8, int(np.ceil(2 * np.pi * max(ax, by) / spacing))), endpoint=False)
+            return np.column_stack([ax * np.cos(t), by * np.sin(t)])
+
+        o = self.objects
+        for x, y, r, _, _, _ in o.cylinders:
+            g = fill(r, r)
+            out.append(np.vstack([g[np.hypot(g[:, 0], g[:, 1]) <= r + 1e-9], outline(r, r)]) + [x, y])
+        for c, rad, cls in o.ellipsoids:
+            if cls == 21:
+                continue
+            g = fill(rad[0], rad[1])
+            inside = g[(g[:, 0] / rad[0]) ** 2 + (g[:, 1] / rad[1]) ** 2 <= 1 + 1e-9]
+            out.append(np.vstack([inside, outline(rad[0], rad[1])]) + c[:2])
+        for c, half, yaw, _ in o.boxes:
+            g = fill(half[0], half[1])
+            cy_, sy_ = np.cos(yaw), np.sin(yaw)  # box frame -> world (the inverse of `_cast_objects`' rotation)
+            out.append(np.column_stack([cy_ * g[:, 0] - sy_ * g[:, 1], sy_ * g[:, 0] + cy_ * g[:, 1]]) + c[:2])
+        return np.vstack(out)
+
     # -- ray casting -------------------------------------------------------------------------
     def cast(self, origin: np.ndarray, dirs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """First hit of each ray: range (inf where none) and class id."""
