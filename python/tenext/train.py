@@ -40,6 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # e.g. the disk filled up while writing a checkpoint
         print(f"tenext.train: error: {e}", file=sys.stderr)
         return 1
+    finally:
+        # Under torchrun: tear the gloo group down before the interpreter exits. Left to exit-time
+        # destructors, a rank was seen to die with SIGABRT after training had finished.
+        import torch.distributed as td
+
+        if td.is_available() and td.is_initialized():
+            td.destroy_process_group()
     if os.environ.get("RANK", "0") != "0":  # under torchrun only rank 0 reports
         return 0
     print(f"best validation F1 {result.best_f1:.4f} at threshold {result.best_threshold:.3f} after "
