@@ -164,8 +164,11 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
 
     let sign = if p.transposed { -1 } else { 1 };
     let axis = AxisDeltas::new(p.kernel_size, sign * p.tensor_stride * p.dilation);
-    let lists = gather_pairs(&input, output, &axis, offsets.len());
-    let (in_idx, out_idx, offset_ptr) = assemble(&lists, &input, output, offsets.len())?;
+    // A submanifold map of an odd kernel is symmetric: `(i, o)` at offset `d` is `(o, i)` at `-d`,
+    // and the centre pairs every site with itself. Only the offsets before the centre are searched.
+    let half = std::ptr::eq(in_coords, out_coords) && p.kernel_size % 2 == 1 && !p.transposed;
+    let lists = gather_pairs(&input, output, &axis, offsets.len(), half);
+    let (in_idx, out_idx, offset_ptr) = assemble(&lists, &input, output, offsets.len(), half)?;
     Ok(KernelMap { offsets, in_idx, out_idx, offset_ptr })
 }
 
@@ -256,16 +259,25 @@ type OffsetLists = Vec<Vec<u64>>;
 /// delta into the input columns finds the neighbouring columns (the window's lower bound only
 /// grows with the output column key), and a two-pointer merge of z values pairs an output column
 /// with each neighbour column. For one offset, pairs come out in ascending output order.
-fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets: usize) -> Vec<OffsetLists> {
+///
+/// With `half` (a submanifold map of an odd kernel with a positive step), only the offsets before
+/// the centre (`dx < 0`, or `dx = 0` and `dy < 0`, or `dx = dy = 0` and `dz < 0`) are searched;
+/// [`assemble`] mirrors them and adds the centre.
+fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets: usize, half: bool) -> Vec<OffsetLists> {
     let n_cols = output.col_keys.len();
     let chunk = parallel::chunk_len(n_cols, 256);
     let kk = d.kernel_size;
     let row_of = |ck: u64, dx: i32| (ck as i64 + ((dx as i64) << AXIS_BITS)) as u64;
-    let x_deltas: Vec<(i32, u32)> = (d.min..=d.max).filter_map(|dx| Some((dx, d.lookup(dx)?))).collect();
+    let x_deltas: Vec<(i32, u32)> =
+        (d.min..=d.max).filter_map(|dx| Some((dx, d.lookup(dx)?))).filter(|&(dx, _)| !half || dx <= 0).collect();
+    // The largest y delta searched next to the same x, and the largest z delta within the same
+    // column: the full window, or (half) only the deltas below zero.
+    let (y_max_same_x, z_max_same_col) = if half { (0, -1) } else { (d.max, d.max) };
+    let n_lists = if half { n_offsets / 2 } else { n_offsets };
     parallel::map_tasks(n_cols.div_ceil(chunk), |t| {
         let cols = t * chunk..((t + 1) * chunk).min(n_cols);
         let n_pairs_guess = (output.col_start[cols.end] - output.col_start[cols.start]) as usize * 2;
-        let mut lists: OffsetLists = (0..n_offsets).map(|_| Vec::with_capacity(n_pairs_guess / n_offsets + 16)).collect();
+        let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(n_pairs_guess / n_offsets + 16)).collect();
         let first_ck = output.col_keys[cols.start];
         let mut ptr: Vec<usize> = x_deltas
             .iter()
@@ -283,18 +295,22 @@ fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets
                 // y + dy inside their fields, so adding never carries into the next field.
                 let row = row_of(ck, dx);
                 let lo_key = (row as i64 + d.min as i64) as u64;
-                let hi_key = (row as i64 + d.max as i64) as u64;
+                let y_max = if dx == 0 { y_max_same_x } else { d.max };
+                let hi_key = (row as i64 + y_max as i64) as u64;
                 let mut ci = *ptr;
                 while ci < input.col_keys.len() && input.col_keys[ci] < lo_key {
                     ci += 1;
                 }
                 *ptr = ci;
                 while ci < input.col_keys.len() && input.col_keys[ci] <= hi_key {
-                    if let Some(iy) = d.lookup((input.col_keys[ci] as i64 - row as i64) as i32) {
+                    let dy = (input.col_keys[ci] as i64 - row as i64) as i32;
+                    if let Some(iy) = d.lookup(dy) {
                         let i_lo = input.col_start[ci] as usize;
                         let in_z = &input.z[i_lo..input.col_start[ci + 1] as usize];
-                        let lists = &mut lists[((ix * kk + iy) * kk) as usize..][..kk as usize];
-                        merge_column(out_z, o_lo, in_z, i_lo, d, lists);
+                        let first = ((ix * kk + iy) * kk) as usize;
+                        let z_max = if dx == 0 && dy == 0 { z_max_same_col } else { d.max };
+                        let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
+                        merge_column(out_z, o_lo, in_z, i_lo, d, z_max, lists);
                     }
                     ci += 1;
                 }
@@ -305,9 +321,9 @@ fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets
 }
 
 /// Pairs of one output column (z values `out_z` from sorted position `o_lo`) with one input
-/// column, pushed to `lists[iz]`.
+/// column, for z deltas up to `z_max`, pushed to `lists[iz]`.
 #[inline]
-fn merge_column(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
+fn merge_column(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, z_max: i32, lists: &mut [Vec<u64>]) {
     let mut lo = 0;
     for (a, &z) in out_z.iter().enumerate() {
         while lo < in_z.len() && in_z[lo] < z + d.min {
@@ -315,7 +331,7 @@ fn merge_column(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisD
         }
         let s = ((o_lo + a) as u64) << 32;
         for (q, &zi) in in_z.iter().enumerate().skip(lo) {
-            if zi > z + d.max {
+            if zi > z + z_max {
                 break;
             }
             if let Some(iz) = d.lookup(zi - z) {
@@ -331,8 +347,23 @@ type Grouped = (Vec<i32>, Vec<i32>, Vec<i64>);
 /// already sorted, a list in sorted-output order is in caller order; otherwise each offset's
 /// pairs are radix-sorted by caller output row (distinct within one offset). Offsets are split
 /// into tasks of about equal pair counts, each writing its own disjoint piece of the result.
-fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize) -> Result<Grouped> {
-    let len_of = |k: usize| lists.iter().map(|l| l[k].len()).sum::<usize>();
+///
+/// With `half`, `lists` hold only the offsets before the centre: the centre is every site with
+/// itself, and offset `K - 1 - k` is offset `k` with inputs and outputs swapped. Within one offset
+/// both sides of a pair rise together (adding a fixed delta keeps the key order), so a swapped
+/// list is still in ascending output order.
+fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize, half: bool) -> Result<Grouped> {
+    let centre = n_offsets / 2;
+    let n_sites = output.col_start.last().map_or(0, |&n| n as usize);
+    // Where the pairs of offset k come from: (list index, swapped), or None for the centre.
+    let source = |k: usize| -> Option<(usize, bool)> {
+        match (half, k.cmp(&centre)) {
+            (false, _) | (true, std::cmp::Ordering::Less) => Some((k, false)),
+            (true, std::cmp::Ordering::Equal) => None,
+            (true, std::cmp::Ordering::Greater) => Some((n_offsets - 1 - k, true)),
+        }
+    };
+    let len_of = |k: usize| source(k).map_or(n_sites, |(l, _)| lists.iter().map(|t| t[l].len()).sum::<usize>());
     let mut offset_ptr = vec![0i64; n_offsets + 1];
     for k in 0..n_offsets {
         offset_ptr[k + 1] = offset_ptr[k] + len_of(k) as i64;
@@ -350,33 +381,69 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     let mut out_idx = vec![0i32; total];
     let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
     let pieces: Vec<_> = split_lengths(&mut in_idx, &lens).into_iter().zip(split_lengths(&mut out_idx, &lens)).collect();
-    let o_bits = 64 - (output.col_start.last().map_or(0, |&n| n as u64)).leading_zeros();
+    let o_bits = 64 - (n_sites as u64).leading_zeros();
     parallel::for_each_owned(pieces, |t, (ins, outs)| {
         let mut words = Vec::new();
         let mut scratch = Vec::new();
         let mut at = 0;
         for k in bounds[t]..bounds[t + 1] {
-            let pairs = lists.iter().flat_map(|l| l[k].iter());
             let n = len_of(k);
             let (ins, outs) = (&mut ins[at..at + n], &mut outs[at..at + n]);
             at += n;
-            if output.perm.is_none() {
-                for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(pairs) {
-                    *i = input.row((w & 0xFFFF_FFFF) as usize);
-                    *o = (w >> 32) as i32;
+            // (sorted output position, sorted input position) of every pair, ascending output.
+            let split = |w: &u64| ((w >> 32) as usize, (w & 0xFFFF_FFFF) as usize);
+            match source(k) {
+                None => write_pairs((0..n_sites).map(|j| (j, j)), input, output, o_bits, ins, outs, &mut words, &mut scratch),
+                Some((l, false)) => {
+                    write_pairs(lists.iter().flat_map(|t| t[l].iter()).map(split), input, output, o_bits, ins, outs, &mut words, &mut scratch)
                 }
-                continue;
-            }
-            words.clear();
-            words.extend(pairs.map(|&w| (output.row((w >> 32) as usize) as u64) << 32 | input.row((w & 0xFFFF_FFFF) as usize) as u64));
-            sort_by_high_bits(&mut words, &mut scratch, o_bits);
-            for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(&words) {
-                *i = w as u32 as i32;
-                *o = (w >> 32) as i32;
+                Some((l, true)) => write_pairs(
+                    lists.iter().flat_map(|t| t[l].iter()).map(|w| {
+                        let (o, i) = split(w);
+                        (i, o)
+                    }),
+                    input,
+                    output,
+                    o_bits,
+                    ins,
+                    outs,
+                    &mut words,
+                    &mut scratch,
+                ),
             }
         }
     });
     Ok((in_idx, out_idx, offset_ptr))
+}
+
+/// Writes one offset's pairs (sorted output position, sorted input position), given in ascending
+/// output position, as caller rows in ascending caller output row.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn write_pairs(
+    pairs: impl Iterator<Item = (usize, usize)>,
+    input: &SortedSet,
+    output: &SortedSet,
+    o_bits: u32,
+    ins: &mut [i32],
+    outs: &mut [i32],
+    words: &mut Vec<u64>,
+    scratch: &mut Vec<u64>,
+) {
+    if output.perm.is_none() {
+        for ((i, o), (so, si)) in ins.iter_mut().zip(outs.iter_mut()).zip(pairs) {
+            *i = input.row(si);
+            *o = so as i32;
+        }
+        return;
+    }
+    words.clear();
+    words.extend(pairs.map(|(so, si)| (output.row(so) as u64) << 32 | input.row(si) as u64));
+    sort_by_high_bits(words, scratch, o_bits);
+    for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(words.iter()) {
+        *i = w as u32 as i32;
+        *o = (w >> 32) as i32;
+    }
 }
 
 /// Sorts words by their bits `32..32 + bits` (LSD radix with digits of <= 10 bits; the high
@@ -462,6 +529,13 @@ mod tests {
                         let fine = random_coords(&mut rng, 400, 6, ts, batches);
                         let p = KernelMapParams { kernel_size: k, tensor_stride: ts, dilation: dil, transposed: false };
                         assert_eq!(kernel_map_with_params(&fine, &fine, p).unwrap(), brute(&fine, &fine, p), "sub k{k} ts{ts} d{dil}");
+                        // sorted rows skip the caller-order sort (and, for odd k, mirror half the offsets)
+                        let mut sorted = fine.clone();
+                        sorted.sort_unstable();
+                        assert_eq!(kernel_map_with_params(&sorted, &sorted, p).unwrap(), brute(&sorted, &sorted, p), "sorted sub k{k}");
+                        // equal sets in separate slices take the full search: the same map
+                        let copy = fine.clone();
+                        assert_eq!(kernel_map_with_params(&fine, &copy, p).unwrap(), brute(&fine, &copy, p), "copy sub k{k}");
                         let coarse = coarsen(&fine, 2 * ts);
                         assert_eq!(kernel_map_with_params(&fine, &coarse, p).unwrap(), brute(&fine, &coarse, p), "down k{k} ts{ts}");
                         let pt = KernelMapParams { transposed: true, ..p };
