@@ -262,3 +262,35 @@ def test_transposed_map_reused_from_the_down_map_equals_a_fresh_search(kernel: i
     np.testing.assert_array_equal(derived.pairs_in, fresh.in_idx)
     np.testing.assert_array_equal(derived.pairs_out, fresh.out_idx)
     assert derived.offset_ptr == [int(v) for v in fresh.offset_ptr]
+
+
+@pytest.mark.parametrize(("small", "big", "stride", "dilation"), [(5, 7, 1, 1), (3, 7, 2, 1), (1, 5, 1, 2), (3, 5, 4, 1)])
+def test_smaller_kernel_cut_from_an_expected_larger_one_equals_a_fresh_search(small, big, stride, dilation) -> None:
+    rng = np.random.default_rng(small * 100 + big)
+    pts = rng.uniform(-3, 3, (4000, 3)).astype(np.float32)
+    x = tenext.SparseTensor.from_points([pts, pts[::2] + 0.07], 0.15)
+    mgr = x.manager
+    s = 1
+    while s < stride:
+        s = mgr.downsampled(s, 2)
+    mgr.expect_kernels(stride, (small, big), dilation)
+    cut = mgr.kernel_map(stride, stride, small, dilation, False)
+    assert (stride, stride, big, dilation, False) in mgr._maps, "the larger map is built first"
+    fresh = tenext.ops.kernel_map(mgr.coords(stride), mgr.coords(stride), small, tensor_stride=stride, dilation=dilation)
+    np.testing.assert_array_equal(cut.pairs_in, fresh.in_idx)
+    np.testing.assert_array_equal(cut.pairs_out, fresh.out_idx)
+    assert cut.offset_ptr == [int(v) for v in fresh.offset_ptr]
+    assert cut.active == [(k, lo, hi) for k, (lo, hi) in enumerate(zip(cut.offset_ptr[:-1], cut.offset_ptr[1:], strict=True)) if hi > lo]
+
+
+def test_even_or_unexpected_kernels_are_searched_directly() -> None:
+    rng = np.random.default_rng(0)
+    x = tenext.SparseTensor.from_points([rng.uniform(-2, 2, (1000, 3)).astype(np.float32)], 0.2)
+    mgr = x.manager
+    mgr.expect_kernels(1, (2, 7))
+    mgr.kernel_map(1, 1, 2, 1, False)
+    mgr.kernel_map(1, 1, 3, 1, False)  # 3 was not announced, but a 7^3 map is: cut from it
+    assert (1, 1, 7, 1, False) in mgr._maps
+    other = tenext.SparseTensor.from_points([rng.uniform(-2, 2, (1000, 3)).astype(np.float32)], 0.2).manager
+    other.kernel_map(1, 1, 3, 1, False)
+    assert list(other._maps) == [(1, 1, 3, 1, False)]

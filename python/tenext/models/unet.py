@@ -116,6 +116,9 @@ class SparseUNet(nn.Module):
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         """Per-voxel logits on the input's stride-1 coordinates."""
+        if self.cfg.depths[-1] > 0:
+            # the stem's and the last decoder stage's kernels both run on the input's sites
+            x.manager.expect_kernels(x.stride, (self.cfg.stem_kernel, self.cfg.block_kernel))
         h = self.stem(x)
         skips = {1: h}
         for down, stage in zip(self.down, self.encoder, strict=True):
