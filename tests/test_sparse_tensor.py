@@ -280,7 +280,8 @@ def test_smaller_kernel_cut_from_an_expected_larger_one_equals_a_fresh_search(sm
     np.testing.assert_array_equal(cut.pairs_in, fresh.in_idx)
     np.testing.assert_array_equal(cut.pairs_out, fresh.out_idx)
     assert cut.offset_ptr == [int(v) for v in fresh.offset_ptr]
-    assert cut.active == [(k, lo, hi) for k, (lo, hi) in enumerate(zip(cut.offset_ptr[:-1], cut.offset_ptr[1:], strict=True)) if hi > lo]
+    ptr = cut.offset_ptr
+    assert cut.active == [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
 
 
 def test_even_or_unexpected_kernels_are_searched_directly() -> None:
