@@ -17,6 +17,8 @@ __all__ = [
     "get_num_threads",
     "kernel_map",
     "kernel_offsets",
+    "layer_norm",
+    "linear",
     "plan_rrt",
     "set_num_threads",
     "voxelize",
@@ -48,6 +50,26 @@ def downsample(
     coords: npt.NDArray[np.int32], stride: int, *, tensor_stride: int = 1
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
 def kernel_offsets(kernel_size: int) -> npt.NDArray[np.int32]: ...
+def linear(
+    x: npt.NDArray[np.float32],
+    weight: npt.NDArray[np.float32],
+    *,
+    bias: npt.NDArray[np.float32] | None = None,
+    gamma: npt.NDArray[np.float32] | None = None,
+    beta: npt.NDArray[np.float32] | None = None,
+    eps: float = 1e-5,
+    act: str = "identity",
+    residual: npt.NDArray[np.float32] | None = None,
+) -> npt.NDArray[np.float32]: ...
+def layer_norm(
+    x: npt.NDArray[np.float32],
+    gamma: npt.NDArray[np.float32],
+    beta: npt.NDArray[np.float32],
+    *,
+    eps: float = 1e-5,
+    act: str = "identity",
+    residual: npt.NDArray[np.float32] | None = None,
+) -> npt.NDArray[np.float32]: ...
 def set_num_threads(n: int) -> None: ...
 def get_num_threads() -> int: ...
 def build_info() -> dict[str, Any]: ...

@@ -9,6 +9,8 @@
 //!   transposed sparse convolutions;
 //! - [`ConvPlan`]: the fused sparse convolution (forward and both gradients) over a kernel map,
 //!   with runtime-dispatched SIMD kernels ([`simd_isa`]);
+//! - [`linear`] / [`layer_norm`]: per-voxel dense layers with a fused LayerNorm, activation and
+//!   residual add, for inference;
 //! - [`KdTree`]: a k-d tree over 2-D / 3-D points with batched k-nearest, radius, nearest-distance,
 //!   disc and swept-disc collision queries, and [`Support`], the height of traversable ground;
 //! - [`plan_rrt`]: seeded RRT / RRT* over (x, y) with disc collision and support checks;
@@ -28,6 +30,7 @@
 #![deny(unsafe_code)]
 
 mod conv;
+mod dense;
 mod downsample;
 mod error;
 mod kernel_map;
@@ -46,6 +49,7 @@ mod voxelize;
 pub mod test_utils;
 
 pub use conv::ConvPlan;
+pub use dense::{layer_norm, linear, Activation, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
 pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};

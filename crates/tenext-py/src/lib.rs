@@ -2,6 +2,7 @@
 
 mod conv;
 mod convert;
+mod dense;
 mod error;
 mod ops;
 mod runtime;
@@ -15,6 +16,8 @@ mod _core {
     use crate::ops::{downsample, kernel_map, kernel_offsets, voxelize};
     #[pymodule_export]
     use crate::conv::PyConvPlan;
+    #[pymodule_export]
+    use crate::dense::{layer_norm, linear};
     #[pymodule_export]
     use crate::runtime::{build_info, get_num_threads, set_num_threads};
     #[pymodule_export]

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from torch import nn
 
 import tenext.nn as tn
+from tenext.nn import _fused
 from tenext.sparse.tensor import SparseTensor
 
 __all__ = ["BasicBlock", "Bottleneck", "ConvNeXtBlock", "SEBasicBlock", "TeNextBlock", "get_act_layer", "get_norm_layer"]
@@ -65,12 +66,25 @@ class TeNextBlock(nn.Module):
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         """Bottleneck branch, then the shortcut added last."""
+        if self._fusable(x):
+            return self._forward_fused(x)
         h = self.reduce_norm(self.reduce(x))
         h = self.conv(h)
         h = self.expand_norm(self.expand(h))
         h = self.act(self.drop_path(h))
         skip = x if self.shortcut is None else self.shortcut(x)
         return h.replace(h.feats + skip.feats)
+
+    def _fusable(self, x: SparseTensor) -> bool:
+        drop_active = self.training and self.drop_path.p > 0
+        return not drop_active and _fused.use_fast_path(x.feats, self.reduce.weight)
+
+    def _forward_fused(self, x: SparseTensor) -> SparseTensor:
+        """The same block under inference in four core calls: Linear+LN, conv, (Linear+LN), Linear+LN+GELU+add."""
+        f = x.feats
+        h = self.conv(x.replace(_fused.linear(f, self.reduce, self.reduce_norm))).feats
+        skip = f if self.shortcut is None else _fused.linear(f, self.shortcut[0], self.shortcut[1])
+        return x.replace(_fused.linear(h, self.expand, self.expand_norm, act="gelu", residual=skip))
 
 
 class BasicBlock(nn.Module):

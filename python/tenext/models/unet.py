@@ -18,7 +18,7 @@ import tenext.nn as tn
 from tenext.models.blocks import BasicBlock, Bottleneck, ConvNeXtBlock, SEBasicBlock, TeNextBlock, get_act_layer, get_norm_layer
 from tenext.sparse.tensor import SparseTensor, cat
 
-__all__ = ["SparseUNet", "UNetConfig", "drop_path_rates"]
+__all__ = ["ConvNormAct", "SparseUNet", "UNetConfig", "drop_path_rates"]
 
 BLOCKS: dict[str, type[nn.Module]] = {
     "tenext": TeNextBlock,
@@ -59,6 +59,21 @@ def drop_path_rates(rate: float, depths: Sequence[int]) -> list[list[float]]:
     return out
 
 
+class ConvNormAct(nn.Sequential):
+    """``conv -> norm -> act`` (an ``nn.Sequential``, so checkpoints keep their keys).
+
+    A LayerNorm followed by ReLU / GELU runs as one fused pass under inference (`tn.LayerNorm.forward_act`).
+    """
+
+    def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
+        """Convolve, then normalise and activate."""
+        conv, norm, act = self
+        h = conv(x)
+        if isinstance(norm, tn.LayerNorm):
+            return norm.forward_act(h, act)
+        return act(norm(h))
+
+
 class SparseUNet(nn.Module):
     """A sparse U-Net over 4 strided levels; one logit per voxel.
 
@@ -89,7 +104,7 @@ class SparseUNet(nn.Module):
             return nn.Sequential(*blocks), c_in
 
         def conv_norm_act(conv: Callable[[], nn.Module], c_out: int) -> nn.Sequential:
-            return nn.Sequential(conv(), norm(c_out), act())
+            return ConvNormAct(conv(), norm(c_out), act())
 
         self.stem = conv_norm_act(lambda: tn.Conv3d(cfg.in_channels, cfg.stem_channels, cfg.stem_kernel), cfg.stem_channels)
         c = cfg.stem_channels

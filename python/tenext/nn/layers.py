@@ -5,7 +5,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from tenext.nn import _fused
 from tenext.nn._apply import apply_feats
+from tenext.sparse import ops
 from tenext.sparse.tensor import SparseTensor
 
 __all__ = ["GELU", "BatchNorm", "DropPath", "LayerNorm", "Linear", "ReLU"]
@@ -15,7 +17,9 @@ class Linear(nn.Linear):
     """``torch.nn.Linear`` applied to every voxel's features (no kernel map)."""
 
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
-        """Apply to ``x.feats``."""
+        """Apply to ``x.feats`` (in the Rust core under inference, see `tenext.nn._fused`)."""
+        if isinstance(x, SparseTensor) and _fused.use_fast_path(x.feats, self.weight):
+            return x.replace(_fused.linear(x.feats, self))
         return apply_feats(super().forward, x)
 
 
@@ -23,8 +27,20 @@ class LayerNorm(nn.LayerNorm):
     """Per-voxel channel LayerNorm (``torch.nn.LayerNorm(C)`` on the feature matrix, eps 1e-5)."""
 
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
-        """Apply to ``x.feats``."""
-        return apply_feats(super().forward, x)
+        """Apply to ``x.feats`` (in the Rust core under inference, see `tenext.nn._fused`)."""
+        return self.forward_act(x, None)
+
+    def forward_act(self, x: SparseTensor, act: nn.Module | None) -> SparseTensor:
+        """``act(LayerNorm(x))`` for a tenext activation ``act`` (or ``None``).
+
+        Under inference it is one fused core pass when ``act`` is ReLU or the exact GELU.
+        """
+        params = _fused.norm_params(self)
+        name = _fused.activation_name(act)
+        if isinstance(x, SparseTensor) and params is not None and name is not None and _fused.use_fast_path(x.feats, params[0]):
+            return x.replace(ops.fused_layer_norm(x.feats, *params, act=name))
+        y = apply_feats(super().forward, x)
+        return y if act is None else act(y)
 
 
 class BatchNorm(nn.BatchNorm1d):

@@ -310,3 +310,28 @@ def fused_conv_backward_features(plan: _core.ConvPlan, grad_out: torch.Tensor, w
 def fused_conv_backward_weight(plan: _core.ConvPlan, feats: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
     """The weight gradient of `fused_conv_forward`: ``(K, C_in, C_out)``."""
     return torch.from_numpy(plan.backward_weight(_f32_numpy(feats), _f32_numpy(grad_out)))
+
+
+def fused_linear(feats: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor | None = None, *,
+                 norm: tuple[torch.Tensor, torch.Tensor, float] | None = None, act: str = "identity",
+                 residual: torch.Tensor | None = None) -> torch.Tensor:
+    """``feats @ weight_t (+ bias)``, then ``act(LayerNorm)`` with ``norm = (gamma, beta, eps)``, then ``+ residual``.
+
+    One pass in the Rust core (float32, no gradient); ``weight_t`` is ``(C_in, C_out)``.
+    """
+    gamma, beta, eps = norm if norm is not None else (None, None, 1e-5)
+    return torch.from_numpy(_core.linear(
+        _f32_numpy(feats), _f32_numpy(weight_t),
+        bias=None if bias is None else _f32_numpy(bias),
+        gamma=None if gamma is None else _f32_numpy(gamma), beta=None if beta is None else _f32_numpy(beta),
+        eps=float(eps), act=act, residual=None if residual is None else _f32_numpy(residual),
+    ))
+
+
+def fused_layer_norm(feats: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float, *, act: str = "identity",
+                     residual: torch.Tensor | None = None) -> torch.Tensor:
+    """``act(LayerNorm(feats)) (+ residual)`` per row, in one pass in the Rust core (float32, no gradient)."""
+    return torch.from_numpy(_core.layer_norm(
+        _f32_numpy(feats), _f32_numpy(gamma), _f32_numpy(beta), eps=float(eps), act=act,
+        residual=None if residual is None else _f32_numpy(residual),
+    ))

@@ -171,3 +171,100 @@ fn outer_block<const T: usize, const R: usize>(x: &[f32], cin: usize, g: &[f32],
         acc[d..d + T].copy_from_slice(&a[r]);
     }
 }
+
+/// Activation codes of [`norm_act_rows`] (const generic, so each variant is its own loop).
+pub(super) const ACT_IDENTITY: u8 = 0;
+pub(super) const ACT_RELU: u8 = 1;
+pub(super) const ACT_GELU: u8 = 2;
+
+/// Sum of `v` in a fixed order: 16 lane sums (element `j` into lane `j % 16`), then a fixed tree.
+/// The same code on every ISA, so every ISA gets the same bits.
+#[inline(always)]
+fn lane_sum(v: &[f32], mut f: impl FnMut(f32) -> f32) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut chunks = v.chunks_exact(16);
+    for ch in &mut chunks {
+        for t in 0..16 {
+            acc[t] += f(ch[t]);
+        }
+    }
+    for (t, &x) in chunks.remainder().iter().enumerate() {
+        acc[t] += f(x);
+    }
+    let mut w = 8;
+    while w > 0 {
+        for t in 0..w {
+            acc[t] += acc[t + w];
+        }
+        w /= 2;
+    }
+    acc[0]
+}
+
+/// `erfc(t)` for `t >= 0` by Abramowitz & Stegun 7.1.28 (`1 / (1 + a1 t + ... + a6 t^6)^16`,
+/// absolute error below 3e-7): only multiply-adds and one division, so it vectorises.
+#[inline(always)]
+fn erfc_nonneg(t: f32) -> f32 {
+    const A: [f32; 6] = [0.070_523_08, 0.042_282_01, 0.009_270_527, 0.000_152_014_3, 0.000_276_567_2, 0.000_043_063_8];
+    let mut p = A[5];
+    for &a in A[..5].iter().rev() {
+        p = p.mul_add(t, a);
+    }
+    p = p.mul_add(t, 1.0);
+    let p2 = p * p;
+    let p4 = p2 * p2;
+    let p8 = p4 * p4;
+    1.0 / (p8 * p8)
+}
+
+/// The exact (erf) GELU, `0.5 x (1 + erf(x / sqrt 2))`, to about 3e-7 |x| absolute.
+#[inline(always)]
+pub(super) fn gelu(x: f32) -> f32 {
+    let q = erfc_nonneg(x.abs() * std::f32::consts::FRAC_1_SQRT_2);
+    let s = if x >= 0.0 { 2.0 - q } else { q };
+    0.5 * x * s
+}
+
+/// Per row of `c` values: `out = act((row - mean) / sqrt(var + eps) * gamma + beta) + residual`,
+/// with the biased variance (as `torch.nn.LayerNorm`). Rows come from `inp` or, when `inp` is
+/// `None`, from `out` itself (normalised in place through `scratch`, `c` values).
+#[inline(always)]
+pub(super) fn norm_act_rows<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32, residual: Option<&[f32]>,
+                                          out: &mut [f32], scratch: &mut [f32]) {
+    if c == 0 {
+        return;
+    }
+    let inv_c = 1.0 / c as f32;
+    for (r, row_out) in out.chunks_exact_mut(c).enumerate() {
+        let row: &[f32] = match inp {
+            Some(x) => &x[r * c..(r + 1) * c],
+            None => {
+                scratch[..c].copy_from_slice(row_out);
+                &scratch[..c]
+            }
+        };
+        let mean = lane_sum(row, |v| v) * inv_c;
+        let var = lane_sum(row, |v| (v - mean) * (v - mean)) * inv_c;
+        let rstd = 1.0 / (var + eps).sqrt();
+        // zipped iterators of equal length: no bounds checks, so the loop vectorises
+        for ((o, &v), (&g, &b)) in row_out.iter_mut().zip(row).zip(gamma[..c].iter().zip(&beta[..c])) {
+            let y = ((v - mean) * rstd).mul_add(g, b);
+            *o = match ACT {
+                ACT_RELU => {
+                    if y < 0.0 {
+                        0.0
+                    } else {
+                        y
+                    }
+                }
+                ACT_GELU => gelu(y),
+                _ => y,
+            };
+        }
+        if let Some(res) = residual {
+            for (o, &v) in row_out.iter_mut().zip(&res[r * c..(r + 1) * c]) {
+                *o += v;
+            }
+        }
+    }
+}

@@ -115,6 +115,42 @@ pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize,
     kernels::outer_acc::<false>(x, cin, g, cout, src, dst, acc)
 }
 
+/// Activation of [`norm_act_rows`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Act {
+    Identity,
+    Relu,
+    Gelu,
+}
+
+/// Row-wise LayerNorm, activation and residual add (see `kernels::norm_act_rows`): rows from `inp`,
+/// or from `out` in place when `inp` is `None` (`scratch` holds one row).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn norm_act_rows(isa: Isa, act: Act, inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
+                            residual: Option<&[f32]>, out: &mut [f32], scratch: &mut [f32]) {
+    macro_rules! run {
+        ($m:ident :: $f:ident) => {
+            match act {
+                Act::Identity => $m::$f::<{ kernels::ACT_IDENTITY }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Act::Relu => $m::$f::<{ kernels::ACT_RELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Act::Gelu => $m::$f::<{ kernels::ACT_GELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
+            }
+        };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa.is_supported() {
+        match isa {
+            // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+            Isa::Avx512f => return unsafe { run!(x86::norm_act_rows_avx512) },
+            // SAFETY: as above.
+            Isa::Avx2Fma => return unsafe { run!(x86::norm_act_rows_avx2) },
+            Isa::Scalar => {}
+        }
+    }
+    let _ = isa;
+    run!(kernels::norm_act_rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +162,69 @@ mod tests {
 
     fn all_isas() -> Vec<Isa> {
         [Isa::Scalar, Isa::Avx2Fma, Isa::Avx512f].into_iter().filter(|i| i.is_supported()).collect()
+    }
+
+    #[test]
+    fn norm_act_twins_agree_bitwise_and_match_a_float64_reference() {
+        let mut rng = Lcg::new(11);
+        for &c in &[1usize, 3, 8, 16, 24, 31, 96, 256] {
+            let n = 9;
+            let x: Vec<f32> = (0..n * c).map(|_| rng.uniform(-4.0, 4.0)).collect();
+            let gamma = rand_vec(&mut rng, c);
+            let beta = rand_vec(&mut rng, c);
+            let res = rand_vec(&mut rng, n * c);
+            for act in [Act::Identity, Act::Relu, Act::Gelu] {
+                for residual in [None, Some(&res[..])] {
+                    let mut scratch = vec![0f32; c];
+                    let mut expect = vec![0f32; n * c];
+                    norm_act_rows(Isa::Scalar, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut expect, &mut scratch);
+                    for isa in all_isas() {
+                        let mut got = vec![0f32; n * c];
+                        norm_act_rows(isa, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut got, &mut scratch);
+                        assert_eq!(got, expect, "{isa:?} {act:?} c {c}");
+                        let mut inplace = x.clone();
+                        norm_act_rows(isa, act, None, c, &gamma, &beta, 1e-5, residual, &mut inplace, &mut scratch);
+                        assert_eq!(inplace, expect, "in place {isa:?} {act:?} c {c}");
+                    }
+                    for r in 0..n {
+                        let row: Vec<f64> = x[r * c..(r + 1) * c].iter().map(|&v| v as f64).collect();
+                        let mean = row.iter().sum::<f64>() / c as f64;
+                        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / c as f64;
+                        for t in 0..c {
+                            let y = (row[t] - mean) / (var + 1e-5).sqrt() * gamma[t] as f64 + beta[t] as f64;
+                            let y = match act {
+                                Act::Identity => y,
+                                Act::Relu => y.max(0.0),
+                                Act::Gelu => 0.5 * y * (1.0 + erf64(y / std::f64::consts::SQRT_2)),
+                            } + residual.map_or(0.0, |v| v[r * c + t] as f64);
+                            let got = expect[r * c + t] as f64;
+                            assert!((got - y).abs() <= 2e-6 * (1.0 + y.abs()), "{act:?} c {c}: {got} vs {y}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// erf by its Taylor series (|x| < 3) or the continued fraction of erfc: a float64 reference.
+    fn erf64(x: f64) -> f64 {
+        let a = x.abs();
+        let v = if a < 3.0 {
+            let (mut term, mut sum, mut k) = (a, a, 0.0);
+            while term.abs() > 1e-17 * sum.abs() {
+                k += 1.0;
+                term *= -a * a / k;
+                sum += term / (2.0 * k + 1.0);
+            }
+            sum * 2.0 / std::f64::consts::PI.sqrt()
+        } else {
+            let mut f = 0.0;
+            for k in (1..60).rev() {
+                f = (k as f64 / 2.0) / (a + f);
+            }
+            1.0 - (-a * a).exp() / (std::f64::consts::PI.sqrt() * (a + f))
+        };
+        v.copysign(x)
     }
 
     #[test]

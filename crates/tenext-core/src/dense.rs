@@ -1,0 +1,233 @@
+//! Per-voxel dense layers for inference: `x @ W + b` with an optional LayerNorm, activation and
+//! residual add fused into the same pass over each block of rows, and the LayerNorm alone.
+//!
+//! A network step such as TE-NeXt's `GELU(LN(x @ W)) + skip` is four torch kernels, each a full
+//! pass over the feature matrix and a wake-up of torch's thread pool between our own kernels. Here
+//! it is one pass: a task computes a block of rows of `x @ W` (the sparse convolution's register
+//! kernel over consecutive rows), then normalises the block while it is still in cache. Every row
+//! is computed by one task in a fixed order, so the result does not depend on the thread count.
+//! No gradient: training takes the torch path.
+
+use crate::error::{Error, Result};
+use crate::parallel;
+use crate::simd::{self, Act, Isa};
+
+/// Rows per task of [`linear`] and [`layer_norm`].
+const BLOCK_ROWS: usize = 128;
+
+/// The activation applied after a [`RowNorm`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// None.
+    Identity,
+    /// `max(x, 0)` (NaN stays NaN).
+    Relu,
+    /// The exact GELU `0.5 x (1 + erf(x / sqrt 2))`, with erf to about 3e-7.
+    Gelu,
+}
+
+impl Activation {
+    fn code(self) -> Act {
+        match self {
+            Activation::Identity => Act::Identity,
+            Activation::Relu => Act::Relu,
+            Activation::Gelu => Act::Gelu,
+        }
+    }
+}
+
+/// A LayerNorm over each row's `C` values (biased variance, as `torch.nn.LayerNorm`), then an
+/// activation: `act((x - mean) / sqrt(var + eps) * gamma + beta)`.
+#[derive(Debug, Clone, Copy)]
+pub struct RowNorm<'a> {
+    /// Scale, `C` values.
+    pub gamma: &'a [f32],
+    /// Shift, `C` values.
+    pub beta: &'a [f32],
+    /// Added to the variance.
+    pub eps: f32,
+    /// Applied after the affine step.
+    pub act: Activation,
+}
+
+fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
+    if got != want {
+        return Err(Error::invalid(format!("{what} has {got} values, expected {want}")));
+    }
+    Ok(())
+}
+
+fn rows_times(what: &str, n_rows: usize, c: usize) -> Result<usize> {
+    n_rows.checked_mul(c).ok_or_else(|| Error::TooLarge(format!("{what}: {n_rows} x {c} overflows")))
+}
+
+fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
+    check_len("gamma", norm.gamma.len(), c)?;
+    check_len("beta", norm.beta.len(), c)?;
+    if !(norm.eps.is_finite() && norm.eps > 0.0) {
+        return Err(Error::invalid(format!("eps must be a positive finite number, got {}", norm.eps)));
+    }
+    Ok(())
+}
+
+/// `y = x @ weight + bias`, then (if given) `y = norm(y)`, then (if given) `y += residual`.
+///
+/// `x` is `(n_rows, c_in)`, `weight` `(c_in, c_out)` (the transpose of `torch.nn.Linear.weight`),
+/// `bias` and the norm's parameters `c_out` values, `residual` `(n_rows, c_out)`, all row-major.
+///
+/// ```
+/// use tenext_core::{linear, Activation, RowNorm};
+/// let x = [1.0, 2.0, 3.0, -1.0];                  // 2 rows, C_in = 2
+/// let w = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];         // rows of W: (1, 0, 0) and (1, 1, 1)
+/// assert_eq!(linear(&x, 2, 2, &w, 3, None, None, None).unwrap(), vec![3.0, 2.0, 2.0, 2.0, -1.0, -1.0]);
+/// let norm = RowNorm { gamma: &[1.0; 3], beta: &[0.0; 3], eps: 1e-5, act: Activation::Relu };
+/// let y = linear(&x, 2, 2, &w, 3, None, Some(&norm), None).unwrap();
+/// assert!(y[0] > 1.4 && y[1] == 0.0 && y[2] == 0.0); // (3, 2, 2) normalised: (1.41, -0.71, -0.71), ReLU
+/// ```
+#[allow(clippy::too_many_arguments)]
+pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
+              residual: Option<&[f32]>) -> Result<Vec<f32>> {
+    check_len("x", x.len(), rows_times("x", n_rows, c_in)?)?;
+    check_len("weight", weight.len(), rows_times("weight", c_in, c_out)?)?;
+    let n_out = rows_times("output", n_rows, c_out)?;
+    if let Some(b) = bias {
+        check_len("bias", b.len(), c_out)?;
+    }
+    if let Some(nm) = norm {
+        check_norm(nm, c_out)?;
+    }
+    if let Some(r) = residual {
+        check_len("residual", r.len(), n_out)?;
+    }
+    if n_rows > u32::MAX as usize {
+        return Err(Error::TooLarge(format!("{n_rows} rows, more than 2^32")));
+    }
+    let mut out = vec![0f32; n_out];
+    if c_out == 0 || n_rows == 0 {
+        return Ok(out);
+    }
+    let isa = Isa::detect();
+    parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c_out, |b, block| {
+        let r0 = b * BLOCK_ROWS;
+        let rows = block.len() / c_out;
+        // Write every value before the kernel reads it: on a fresh (calloc) buffer a first read
+        // maps the shared zero page and the write after it faults again.
+        match bias {
+            Some(bias) => block.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias)),
+            None => block.fill(0.0),
+        }
+        let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();
+        simd::fma_rows(isa, x, c_in, weight, c_out, &idx, &idx, r0, block);
+        if let Some(nm) = norm {
+            let mut scratch = vec![0f32; c_out];
+            let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
+            simd::norm_act_rows(isa, nm.act.code(), None, c_out, nm.gamma, nm.beta, nm.eps, res, block, &mut scratch);
+        } else if let Some(r) = residual {
+            block.iter_mut().zip(&r[r0 * c_out..(r0 + rows) * c_out]).for_each(|(o, &v)| *o += v);
+        }
+    });
+    Ok(out)
+}
+
+/// `y = norm(x)`, then (if given) `y += residual`; `x` and `residual` are `(n_rows, c)` row-major.
+///
+/// ```
+/// use tenext_core::{layer_norm, Activation, RowNorm};
+/// let norm = RowNorm { gamma: &[2.0, 2.0], beta: &[0.5, 0.5], eps: 1e-5, act: Activation::Identity };
+/// let y = layer_norm(&[1.0, 3.0], 1, 2, &norm, Some(&[10.0, 10.0])).unwrap();
+/// assert!((y[0] - 8.5).abs() < 1e-4 && (y[1] - 12.5).abs() < 1e-4);
+/// ```
+pub fn layer_norm(x: &[f32], n_rows: usize, c: usize, norm: &RowNorm<'_>, residual: Option<&[f32]>) -> Result<Vec<f32>> {
+    let n = rows_times("x", n_rows, c)?;
+    check_len("x", x.len(), n)?;
+    check_norm(norm, c)?;
+    if let Some(r) = residual {
+        check_len("residual", r.len(), n)?;
+    }
+    let mut out = vec![0f32; n];
+    if n == 0 {
+        return Ok(out);
+    }
+    let isa = Isa::detect();
+    parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c, |b, block| {
+        let (lo, hi) = (b * BLOCK_ROWS * c, b * BLOCK_ROWS * c + block.len());
+        let res = residual.map(|r| &r[lo..hi]);
+        simd::norm_act_rows(isa, norm.act.code(), Some(&x[lo..hi]), c, norm.gamma, norm.beta, norm.eps, res, block, &mut []);
+    });
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_utils::Lcg;
+
+    fn rand_vec(rng: &mut Lcg, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    /// float64 reference of `linear` with a norm and residual.
+    #[allow(clippy::too_many_arguments)]
+    fn reference(x: &[f32], n: usize, ci: usize, w: &[f32], co: usize, bias: &[f32], norm: &RowNorm<'_>, res: &[f32]) -> Vec<f64> {
+        let mut out = vec![0f64; n * co];
+        for r in 0..n {
+            let y: Vec<f64> = (0..co)
+                .map(|j| bias[j] as f64 + (0..ci).map(|c| x[r * ci + c] as f64 * w[c * co + j] as f64).sum::<f64>())
+                .collect();
+            let mean = y.iter().sum::<f64>() / co as f64;
+            let var = y.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / co as f64;
+            for j in 0..co {
+                let v = (y[j] - mean) / (var + norm.eps as f64).sqrt() * norm.gamma[j] as f64 + norm.beta[j] as f64;
+                let v = if norm.act == Activation::Relu { v.max(0.0) } else { v };
+                out[r * co + j] = v + res[r * co + j] as f64;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn linear_with_norm_matches_a_float64_reference_at_any_thread_count() {
+        let mut rng = Lcg::new(3);
+        for &(n, ci, co) in &[(1, 1, 1), (300, 24, 96), (257, 96, 24), (130, 33, 7), (40, 256, 256)] {
+            let x = rand_vec(&mut rng, n * ci);
+            let w = rand_vec(&mut rng, ci * co);
+            let bias = rand_vec(&mut rng, co);
+            let (gamma, beta) = (rand_vec(&mut rng, co), rand_vec(&mut rng, co));
+            let res = rand_vec(&mut rng, n * co);
+            let norm = RowNorm { gamma: &gamma, beta: &beta, eps: 1e-5, act: Activation::Relu };
+            let expect = reference(&x, n, ci, &w, co, &bias, &norm, &res);
+            crate::set_num_threads(1);
+            let one = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res)).unwrap();
+            crate::set_num_threads(3);
+            let three = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res)).unwrap();
+            assert_eq!(one, three, "thread count changed the bits ({n}, {ci}, {co})");
+            for (g, e) in one.iter().zip(&expect) {
+                assert!((*g as f64 - e).abs() <= 1e-4 * (1.0 + e.abs()), "({n}, {ci}, {co}): {g} vs {e}");
+            }
+            let plain = linear(&x, n, ci, &w, co, None, None, None).unwrap();
+            for r in 0..n {
+                for j in 0..co {
+                    let e: f64 = (0..ci).map(|c| x[r * ci + c] as f64 * w[c * co + j] as f64).sum();
+                    assert!((plain[r * co + j] as f64 - e).abs() <= 1e-4 * (1.0 + e.abs()));
+                }
+            }
+            let ln = layer_norm(&plain, n, co, &norm, None).unwrap();
+            let fused = linear(&x, n, ci, &w, co, None, Some(&norm), None).unwrap();
+            assert_eq!(ln, fused, "norm after the block and norm as its own pass differ");
+        }
+        crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn bad_shapes_are_errors() {
+        let norm = RowNorm { gamma: &[1.0; 2], beta: &[0.0; 2], eps: 1e-5, act: Activation::Identity };
+        assert!(matches!(linear(&[1.0; 3], 2, 2, &[1.0; 4], 2, None, None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 3], 2, None, None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, Some(&[0.0]), None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, None, None, Some(&[0.0; 3])), Err(Error::InvalidArgument(_))));
+        assert!(matches!(layer_norm(&[1.0; 4], 2, 2, &RowNorm { eps: 0.0, ..norm }, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(layer_norm(&[1.0; 4], 2, 2, &RowNorm { gamma: &[1.0], ..norm }, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[], usize::MAX, 2, &[1.0; 4], 2, None, None, None), Err(Error::TooLarge(_))));
+        assert_eq!(layer_norm(&[], 0, 2, &norm, None).unwrap(), Vec::<f32>::new());
+    }
+}

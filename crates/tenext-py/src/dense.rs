@@ -1,0 +1,97 @@
+//! Bindings of the per-voxel dense layers (inference): convert, release the GIL, call core.
+
+use numpy::{PyArrayDyn, PyReadonlyArray1, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::convert::{extract_1d, extract_2d, matrix, slice, vec_to_numpy_shaped};
+use crate::error::{core, PyResult};
+use tenext_core::{Activation, RowNorm};
+
+fn activation(name: &str) -> PyResult<Activation> {
+    match name {
+        "identity" => Ok(Activation::Identity),
+        "relu" => Ok(Activation::Relu),
+        "gelu" => Ok(Activation::Gelu),
+        _ => Err(PyValueError::new_err(format!("act must be 'identity', 'relu' or 'gelu', got {name:?}"))),
+    }
+}
+
+fn vector<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArray1<'py, f32>> {
+    extract_1d::<f32>(obj, name, "float32 (C,)")
+}
+
+/// `x @ weight (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are given, then `+ residual`.
+#[pyfunction]
+#[pyo3(signature = (x, weight, *, bias = None, gamma = None, beta = None, eps = 1e-5, act = "identity", residual = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn linear<'py>(
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+    weight: &Bound<'py, PyAny>,
+    bias: Option<&Bound<'py, PyAny>>,
+    gamma: Option<&Bound<'py, PyAny>>,
+    beta: Option<&Bound<'py, PyAny>>,
+    eps: f32,
+    act: &str,
+    residual: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let act = activation(act)?;
+    let xa = extract_2d::<f32>(x, "x", "float32 (N, C_in)")?;
+    let wa = extract_2d::<f32>(weight, "weight", "float32 (C_in, C_out)")?;
+    let (xs, [n, ci]) = matrix(&xa, "x")?;
+    let (ws, [wi, co]) = matrix(&wa, "weight")?;
+    if wi != ci {
+        return Err(PyValueError::new_err(format!("weight has shape ({wi}, {co}), expected ({ci}, C_out) for x with {ci} columns")));
+    }
+    let ba = bias.map(|b| vector(b, "bias")).transpose()?;
+    let bs = ba.as_ref().map(|b| slice(b, "bias")).transpose()?;
+    let (ga, be) = match (gamma, beta) {
+        (Some(g), Some(b)) => (Some(vector(g, "gamma")?), Some(vector(b, "beta")?)),
+        (None, None) => (None, None),
+        _ => return Err(PyValueError::new_err("give both gamma and beta, or neither")),
+    };
+    let gs = ga.as_ref().map(|g| slice(g, "gamma")).transpose()?;
+    let bes = be.as_ref().map(|b| slice(b, "beta")).transpose()?;
+    let norm = gs.zip(bes).map(|(gamma, beta)| RowNorm { gamma, beta, eps, act });
+    if norm.is_none() && act != Activation::Identity {
+        return Err(PyValueError::new_err("an activation needs the norm's gamma and beta"));
+    }
+    let ra = residual.map(|r| extract_2d::<f32>(r, "residual", "float32 (N, C_out)")).transpose()?;
+    if let Some(r) = &ra {
+        if r.shape() != [n, co] {
+            return Err(PyValueError::new_err(format!("residual has shape {:?}, expected ({n}, {co})", r.shape())));
+        }
+    }
+    let rs = ra.as_ref().map(|r| matrix(r, "residual").map(|m| m.0)).transpose()?;
+    let out = core(py.detach(|| tenext_core::linear(xs, n, ci, ws, co, bs, norm.as_ref(), rs)))?;
+    vec_to_numpy_shaped(py, out, [n, co])
+}
+
+/// LayerNorm over each row of `x` (N, C), then the activation, then `+ residual`.
+#[pyfunction]
+#[pyo3(signature = (x, gamma, beta, *, eps = 1e-5, act = "identity", residual = None))]
+pub fn layer_norm<'py>(
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+    gamma: &Bound<'py, PyAny>,
+    beta: &Bound<'py, PyAny>,
+    eps: f32,
+    act: &str,
+    residual: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let act = activation(act)?;
+    let xa = extract_2d::<f32>(x, "x", "float32 (N, C)")?;
+    let (xs, [n, c]) = matrix(&xa, "x")?;
+    let (ga, ba) = (vector(gamma, "gamma")?, vector(beta, "beta")?);
+    let norm = RowNorm { gamma: slice(&ga, "gamma")?, beta: slice(&ba, "beta")?, eps, act };
+    let ra = residual.map(|r| extract_2d::<f32>(r, "residual", "float32 (N, C)")).transpose()?;
+    if let Some(r) = &ra {
+        if r.shape() != [n, c] {
+            return Err(PyValueError::new_err(format!("residual has shape {:?}, expected ({n}, {c})", r.shape())));
+        }
+    }
+    let rs = ra.as_ref().map(|r| matrix(r, "residual").map(|m| m.0)).transpose()?;
+    let out = core(py.detach(|| tenext_core::layer_norm(xs, n, c, &norm, rs)))?;
+    vec_to_numpy_shaped(py, out, [n, c])
+}
