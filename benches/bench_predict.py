@@ -54,7 +54,9 @@ def count_flops(model: nn.Module, x: tenext.SparseTensor) -> tuple[float, float]
             hooks.append(mod.register_forward_hook(conv_hook))
         elif isinstance(mod, tenext.nn.Linear):
             hooks.append(mod.register_forward_hook(linear_hook))
-    with torch.inference_mode():
+    # Count on the module path (gradients on): the fused inference path calls the Linear kernels
+    # directly, so their hooks would not fire.
+    with torch.enable_grad():
         model(x)
     for h in hooks:
         h.remove()
@@ -153,14 +155,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-spconv", action="store_true")
+    ap.add_argument("--allocator", choices=["tuned", "default"], default="tuned",
+                    help="tuned: glibc malloc keeps freed blocks, as the CLIs set it (tenext.tune_allocator)")
     args = ap.parse_args(argv)
+    tuned = args.allocator == "tuned" and tenext.tune_allocator()
     torch.set_num_threads(args.threads)
     tenext.set_num_threads(args.threads)
     points = read_kitti_bin(args.scan)
     model = load_default()
     info = tenext.build_info()
     print(f"# tenext {tenext.__version__} ({info['dispatched_isa']}), torch {torch.__version__}, {args.threads} threads; "
-          f"scan {args.scan.name}: {points.shape[0]:,} points")
+          f"scan {args.scan.name}: {points.shape[0]:,} points; allocator {'tuned' if tuned else 'default'}")
 
     stages: dict[str, list[float]] = {}
     totals = []

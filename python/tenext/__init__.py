@@ -20,10 +20,11 @@ import os as _os
 from typing import Any
 
 from tenext import _core
+from tenext._allocator import tune_allocator
 from tenext.exceptions import TenextError
 
 __all__ = ["SparseTensor", "TenextError", "__version__", "build_info", "cat", "get_num_threads", "nn", "ops",
-           "set_num_threads"]
+           "set_num_threads", "tune_allocator"]
 
 __version__ = "0.1.0"
 

@@ -132,4 +132,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from tenext._allocator import tune_allocator
+
+    tune_allocator()  # the process entry point, not main(): see tenext._allocator
     raise SystemExit(main())

@@ -181,8 +181,10 @@ def predict_scan(
         raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size}")
     n = a.shape[0]
     xyz = a[:, :3].astype(np.float64, copy=True)
-    finite = np.isfinite(xyz).all(axis=1)
-    zero = finite & (xyz == 0.0).all(axis=1)
+    # Column-wise tests: numpy reduces a short row axis (`.all(axis=1)`) ten times slower.
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    zero = finite & (x == 0.0) & (y == 0.0) & (z == 0.0)
     if transform is not None:
         t = as_transform(transform)
         xyz[finite] = xyz[finite] @ t[:3, :3].T + t[:3, 3]
@@ -198,7 +200,7 @@ def predict_scan(
         keep &= inside
     n_nonfinite, n_zero = int(n - finite.sum()), int(zero.sum())
     bound = KEY_RANGE * voxel_size
-    far = keep & (np.abs(xyz) > bound).any(axis=1)
+    far = keep & ((np.abs(xyz[:, 0]) > bound) | (np.abs(xyz[:, 1]) > bound) | (np.abs(xyz[:, 2]) > bound))
     if far.any():
         i = int(np.argmax(far))
         raise OverflowError(f"{int(far.sum())} points lie beyond +-{bound:.0f} m, the voxel-key range at {voxel_size} m voxels "
@@ -211,7 +213,8 @@ def predict_scan(
     if model is None:
         model = _shipped_model()
     prob = np.full(n, np.nan, dtype=np.float32)
-    pts = np.ascontiguousarray(xyz[keep], dtype=np.float32)
+    all_kept = bool(keep.all())
+    pts = xyz.astype(np.float32) if all_kept else np.ascontiguousarray(xyz[keep], dtype=np.float32)
     if isinstance(model, torch.nn.Module):
         dev = torch.device(device) if device is not None else next(model.parameters()).device
         if dev.type == "cuda" and not torch.cuda.is_available():
@@ -224,7 +227,10 @@ def predict_scan(
         prob_keep = np.asarray(scorer(pts), dtype=np.float32)
         times["forward"] = 1e3 * (time.perf_counter() - t1)
         n_voxels = int(np.unique(np.floor(pts / voxel_size).astype(np.int64), axis=0).shape[0])
-    prob[keep] = prob_keep
+    if all_kept:
+        prob = prob_keep.astype(np.float32, copy=False)
+    else:
+        prob[keep] = prob_keep
     thr = float(threshold if threshold is not None else getattr(model, "threshold", 0.5))
     return PredictResult(prob, thr, n_voxels, n_nonfinite, n_zero, n_cropped, times)
 
