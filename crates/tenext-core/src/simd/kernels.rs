@@ -35,7 +35,11 @@ pub(super) fn fma_rows<const WIDE: bool>( x: &[f32], cin: usize, w: &[f32], cout
             }
             32
         } else if rem >= 24 {
-            fma_tile::<24, 4>(x, cin, w, cout, col0, src, dst, base, out);
+            if WIDE {
+                fma_tile::<24, 8>(x, cin, w, cout, col0, src, dst, base, out);
+            } else {
+                fma_tile::<24, 4>(x, cin, w, cout, col0, src, dst, base, out);
+            }
             24
         } else if rem >= 16 {
             if WIDE {
