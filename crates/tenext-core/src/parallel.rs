@@ -10,7 +10,10 @@
 //! process (a forked DataLoader worker) leaks the stale pool and builds a fresh one.
 
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Instant;
 
 struct PoolState {
     pid: u32,
@@ -95,6 +98,75 @@ fn current_pool() -> Option<Arc<rayon::ThreadPool>> {
     st.pool.clone()
 }
 
+/// How long, in microseconds, the workers stay awake after a call (see [`linger`]).
+const DEFAULT_LINGER_US: u64 = 2000;
+static LINGER_US: AtomicU64 = AtomicU64::new(u64::MAX);
+/// End of the current linger window, in nanoseconds since [`epoch`].
+static LINGER_UNTIL_NS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static IN_LINGER: Cell<bool> = const { Cell::new(false) };
+}
+
+fn epoch() -> Instant {
+    static EPOCH: OnceLock<Instant> = OnceLock::new();
+    *EPOCH.get_or_init(Instant::now)
+}
+
+fn linger_us() -> u64 {
+    let v = LINGER_US.load(Ordering::Relaxed);
+    if v != u64::MAX {
+        return v;
+    }
+    let v = std::env::var("TENEXT_LINGER_US").ok().and_then(|s| s.trim().parse().ok()).unwrap_or(DEFAULT_LINGER_US);
+    LINGER_US.store(v, Ordering::Relaxed);
+    v
+}
+
+/// Sets how long (microseconds; 0 = not at all) the pool's workers keep looking for work after a
+/// call before they go to sleep (default 2000, or `TENEXT_LINGER_US`).
+///
+/// A network's forward pass makes a hundred core calls with a little Python between them. A
+/// sleeping worker takes 50-250 microseconds to wake on a virtual machine, more than many of those
+/// calls last; a lingering one picks the next call up at once. It yields its core to any other
+/// runnable thread (`sched_yield`) while it waits, so the Python thread between calls keeps it.
+///
+/// ```
+/// tenext_core::set_linger_us(0);
+/// tenext_core::set_linger_us(2000);
+/// ```
+pub fn set_linger_us(us: u64) {
+    LINGER_US.store(us.min(1_000_000), Ordering::Relaxed);
+}
+
+/// After a call on `pool`: extend the linger window and, unless the workers are lingering already,
+/// start one linger job per worker. A job spins (yielding the core each round) until the window
+/// closes, running any job that arrives meanwhile; a linger job started inside another is a no-op,
+/// so lingering never nests.
+fn linger(pool: &rayon::ThreadPool) {
+    let us = linger_us();
+    if us == 0 {
+        return;
+    }
+    let now = epoch().elapsed().as_nanos() as u64;
+    let previous = LINGER_UNTIL_NS.swap(now + us * 1000, Ordering::AcqRel);
+    if previous > now {
+        return; // the workers are still lingering: they now stay longer
+    }
+    pool.spawn_broadcast(|_| {
+        if IN_LINGER.with(|f| f.replace(true)) {
+            return;
+        }
+        while (epoch().elapsed().as_nanos() as u64) < LINGER_UNTIL_NS.load(Ordering::Acquire) {
+            match rayon::yield_now() {
+                Some(rayon::Yield::Executed) => {}
+                _ => std::thread::yield_now(),
+            }
+        }
+        IN_LINGER.with(|f| f.set(false));
+    });
+}
+
 /// Runs `task(i)` for `i in 0..n_tasks` and returns the results in task order.
 pub(crate) fn map_tasks<U, F>(n_tasks: usize, task: F) -> Vec<U>
 where
@@ -102,7 +174,11 @@ where
     F: Fn(usize) -> U + Sync + Send,
 {
     match (n_tasks > 1).then(current_pool).flatten() {
-        Some(pool) => pool.install(|| (0..n_tasks).into_par_iter().map(&task).collect()),
+        Some(pool) => {
+            let out = pool.install(|| (0..n_tasks).into_par_iter().map(&task).collect());
+            linger(&pool);
+            out
+        }
         None => (0..n_tasks).map(task).collect(),
     }
 }
@@ -115,7 +191,10 @@ where
 {
     let chunk = chunk.max(1);
     match (out.len() > chunk).then(current_pool).flatten() {
-        Some(pool) => pool.install(|| out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c))),
+        Some(pool) => {
+            pool.install(|| out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)));
+            linger(&pool);
+        }
         None => out.chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)),
     }
 }
@@ -127,7 +206,10 @@ where
     F: Fn(usize, T) + Sync + Send,
 {
     match (tasks.len() > 1).then(current_pool).flatten() {
-        Some(pool) => pool.install(|| tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t))),
+        Some(pool) => {
+            pool.install(|| tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t)));
+            linger(&pool);
+        }
         None => tasks.into_iter().enumerate().for_each(|(i, t)| f(i, t)),
     }
 }
@@ -179,5 +261,20 @@ mod tests {
             assert!(m.iter().enumerate().all(|(i, &x)| x == i as u64 + 1));
         }
         set_num_threads(2);
+    }
+
+    #[test]
+    fn lingering_workers_take_back_to_back_calls_without_nesting() {
+        set_num_threads(2);
+        set_linger_us(50_000);
+        // Thousands of calls inside one linger window: each is picked up by a lingering worker
+        // (nested linger jobs would grow the stack by one frame per call and overflow).
+        for round in 0..5000u64 {
+            let got = map_tasks(4, |i| i as u64 * round);
+            assert_eq!(got, vec![0, round, 2 * round, 3 * round]);
+        }
+        set_linger_us(0);
+        assert_eq!(map_tasks(3, |i| i + 1), vec![1, 2, 3]);
+        set_linger_us(DEFAULT_LINGER_US);
     }
 }

@@ -9,6 +9,11 @@ pub fn set_num_threads(n: usize) {
 }
 
 #[pyfunction]
+pub fn set_linger_us(us: u64) {
+    tenext_core::set_linger_us(us);
+}
+
+#[pyfunction]
 pub fn get_num_threads() -> usize {
     tenext_core::num_threads()
 }
