@@ -63,7 +63,7 @@ fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
         let bad = idx.iter().copied().find(|&v| v < 0 || v as i64 >= n as i64).unwrap_or(hi);
         return Err(Error::IndexOutOfBounds { what: what.into(), index: bad as i64, len: n });
     }
-    Ok(idx.iter().map(|&v| v as u32).collect())
+    Ok(parallel::map_chunks(idx, |&v| v as u32))
 }
 
 /// Rows per block: enough that an offset has a few dozen pairs per block (weight reuse), few
@@ -103,19 +103,24 @@ impl Blocked {
         let k_count = offset_ptr.len() - 1;
         let rows_per_block = block_rows(src.len(), k_count, n_dst);
         let n_blocks = n_dst.div_ceil(rows_per_block);
-        // Segments per block: count, prefix-sum, fill (offsets visited in ascending order).
-        let mut count = vec![0usize; n_blocks + 1];
-        let mut runs: Vec<(u32, usize, usize, usize)> = Vec::new(); // (k, lo, hi, block)
-        for k in 0..k_count {
+        // Runs of each offset per block (offsets in parallel, concatenated in ascending order).
+        let runs: Vec<(u32, usize, usize, usize)> = parallel::map_tasks(k_count, |k| {
             let (mut p, hi) = (offset_ptr[k], offset_ptr[k + 1]);
+            let mut out = Vec::new(); // (k, lo, hi, block)
             while p < hi {
                 let b = dst[p] as usize / rows_per_block;
                 let end_row = ((b + 1) * rows_per_block) as u32;
                 let q = p + dst[p..hi].partition_point(|&d| d < end_row);
-                runs.push((k as u32, p, q, b));
-                count[b + 1] += 1;
+                out.push((k as u32, p, q, b));
                 p = q;
             }
+            out
+        })
+        .concat();
+        // Segments per block: count, prefix-sum, fill (offsets visited in ascending order).
+        let mut count = vec![0usize; n_blocks + 1];
+        for &(_, _, _, b) in &runs {
+            count[b + 1] += 1;
         }
         for b in 0..n_blocks {
             count[b + 1] += count[b];
