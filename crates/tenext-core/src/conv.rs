@@ -140,7 +140,7 @@ impl Blocked {
 
     /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`.
     fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize) -> Vec<f32> {
-        let mut out = vec![0f32; self.n_dst * cb];
+        let mut out = parallel::zeros(self.n_dst * cb);
         if cb == 0 || self.n_dst == 0 {
             return out;
         }

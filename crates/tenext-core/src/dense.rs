@@ -102,7 +102,7 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
     if n_rows > u32::MAX as usize {
         return Err(Error::TooLarge(format!("{n_rows} rows, more than 2^32")));
     }
-    let mut out = vec![0f32; n_out];
+    let mut out = parallel::zeros(n_out);
     if c_out == 0 || n_rows == 0 {
         return Ok(out);
     }
@@ -110,11 +110,8 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
     parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c_out, |b, block| {
         let r0 = b * BLOCK_ROWS;
         let rows = block.len() / c_out;
-        // Write every value before the kernel reads it: on a fresh (calloc) buffer a first read
-        // maps the shared zero page and the write after it faults again.
-        match bias {
-            Some(bias) => block.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias)),
-            None => block.fill(0.0),
+        if let Some(bias) = bias {
+            block.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
         }
         let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();
         simd::fma_rows(isa, x, c_in, weight, c_out, &idx, &idx, r0, block);
@@ -144,7 +141,7 @@ pub fn layer_norm(x: &[f32], n_rows: usize, c: usize, norm: &RowNorm<'_>, residu
     if let Some(r) = residual {
         check_len("residual", r.len(), n)?;
     }
-    let mut out = vec![0f32; n];
+    let mut out = parallel::zeros(n);
     if n == 0 {
         return Ok(out);
     }

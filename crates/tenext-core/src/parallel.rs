@@ -214,6 +214,23 @@ where
     }
 }
 
+/// `vec![0.0; n]`, written by the pool's threads for large `n`.
+///
+/// A big `vec!` of zeros is one `calloc`: once the allocator reuses freed memory (see
+/// `tenext.tune_allocator`) that is a single-threaded memset on the caller's thread.
+pub(crate) fn zeros(n: usize) -> Vec<f32> {
+    const MIN_PARALLEL: usize = 1 << 18;
+    match (n >= MIN_PARALLEL).then(current_pool).flatten() {
+        Some(pool) => {
+            let mut v = Vec::with_capacity(n);
+            pool.install(|| v.par_extend(rayon::iter::repeat_n(0f32, n)));
+            linger(&pool);
+            v
+        }
+        None => vec![0f32; n],
+    }
+}
+
 /// A chunk size that gives every thread a few tasks (for load balance) but not tiny ones.
 pub(crate) fn chunk_len(n: usize, min_chunk: usize) -> usize {
     let tasks = num_threads() * 4;
