@@ -11,6 +11,7 @@ float32 rounding (tests compare both).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -50,4 +51,6 @@ def linear(feats: torch.Tensor, lin: nn.Linear, norm: nn.LayerNorm | None = None
     params = None if norm is None else norm_params(norm)
     if norm is not None and params is None:
         raise ValueError("the fused path needs a LayerNorm over the channel dimension")
-    return ops.fused_linear(feats, lin.weight.t(), lin.bias, norm=params, act=act, residual=residual)
+    # numpy's transpose copy: torch's would run on its OpenMP pool (see the module docs)
+    weight_t = torch.from_numpy(np.ascontiguousarray(lin.weight.detach().numpy().T))
+    return ops.fused_linear(feats, weight_t, lin.bias, norm=params, act=act, residual=residual)

@@ -181,4 +181,9 @@ def cat(*tensors: SparseTensor) -> SparseTensor:
         same = t.manager is first.manager and t.stride == first.stride
         if not same and not (t.stride == first.stride and torch.equal(t.coords, first.coords)):
             raise ValueError(f"cat needs tensors on the same coordinates (strides {first.stride} and {t.stride})")
-    return first.replace(torch.cat([t.feats for t in tensors], dim=1))
+    feats = [t.feats for t in tensors]
+    if not torch.is_grad_enabled() and all(f.device.type == "cpu" and f.dtype == feats[0].dtype for f in feats):
+        # numpy's single-threaded copy: torch.cat would wake torch's OpenMP pool between two core
+        # calls, whose spinning workers then compete with tenext's (see tenext.nn._fused).
+        return first.replace(torch.from_numpy(np.concatenate([f.detach().numpy() for f in feats], axis=1)))
+    return first.replace(torch.cat(feats, dim=1))
