@@ -34,12 +34,20 @@ REAL_SCAN = REPO.parent / "shared" / "data" / "real" / "semantickitti" / "seq00_
 THREADS = 2
 
 
+SETTLE_S = 0.005
+"""Pause before every timed call. Each engine's idle threads spin for a while after its own call
+(torch's OpenMP workers, tenext's lingering workers); a call timed right after another engine's
+would share the cores with them. 3-30 ms of pause all give the same time for a 7^3 conv after a
+torch matmul (11.2-11.6 ms), none gives 14.4 ms."""
+
+
 def timeit(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    """Median wall time of ``fn`` in milliseconds."""
+    """Median wall time of ``fn`` in milliseconds, each call started after `SETTLE_S` of quiet."""
     for _ in range(warmup):
         fn()
     samples = []
     for _ in range(repeats):
+        time.sleep(SETTLE_S)
         t = time.perf_counter()
         fn()
         samples.append(time.perf_counter() - t)

@@ -295,3 +295,38 @@ def test_even_or_unexpected_kernels_are_searched_directly() -> None:
     other = tenext.SparseTensor.from_points([rng.uniform(-2, 2, (1000, 3)).astype(np.float32)], 0.2).manager
     other.kernel_map(1, 1, 3, 1, False)
     assert list(other._maps) == [(1, 1, 3, 1, False)]
+
+
+@pytest.mark.parametrize(("kernel", "tensor_stride"), [(2, 1), (2, 2), (4, 1)])
+def test_strided_map_read_off_the_downsample_equals_a_fresh_search(kernel: int, tensor_stride: int) -> None:
+    rng = np.random.default_rng(kernel + tensor_stride)
+    pts = rng.uniform(-4, 4, (5000, 3)).astype(np.float32)
+    x = tenext.SparseTensor.from_points([pts, pts[::3] * 0.7], 0.15)
+    mgr = x.manager
+    fine = 1 if tensor_stride == 1 else mgr.downsampled(1, tensor_stride)
+    coarse = mgr.downsampled(fine, kernel)
+    derived = mgr.kernel_map(fine, coarse, kernel, 1, False)
+    fresh = tenext.ops.kernel_map(mgr.coords(fine), mgr.coords(coarse), kernel, tensor_stride=fine)
+    np.testing.assert_array_equal(derived.pairs_in, fresh.in_idx)
+    np.testing.assert_array_equal(derived.pairs_out, fresh.out_idx)
+    assert derived.offset_ptr == [int(v) for v in fresh.offset_ptr]
+    # the transposed map derived from it still equals its own fresh search
+    up = mgr.kernel_map(coarse, fine, kernel, 1, True)
+    fresh_up = tenext.ops.kernel_map(mgr.coords(coarse), mgr.coords(fine), kernel, tensor_stride=fine, transposed=True)
+    np.testing.assert_array_equal(up.pairs_in, fresh_up.in_idx)
+    np.testing.assert_array_equal(up.pairs_out, fresh_up.out_idx)
+
+
+def test_strided_map_from_downsample_rejects_sets_that_do_not_match() -> None:
+    fine = np.array([[0, 0, 0, 0], [0, 1, 0, 0], [0, 4, 0, 0]], np.int32)
+    coarse, inverse = tenext.ops.downsample(fine, 2)
+    m = tenext.sparse.ops.strided_map_from_downsample(fine, coarse, inverse, 2)
+    assert len(m) == 3
+    with pytest.raises(ValueError, match="even"):
+        tenext.sparse.ops.strided_map_from_downsample(fine, coarse, inverse, 3)
+    with pytest.raises(ValueError, match="outside coarse"):
+        tenext.sparse.ops.strided_map_from_downsample(fine, coarse, np.array([0, 0, 9]), 2)
+    with pytest.raises(ValueError, match="kernel offset"):
+        tenext.sparse.ops.strided_map_from_downsample(fine, coarse, np.array([0, 0, 0]), 2)
+    with pytest.raises(ValueError, match="rows"):
+        tenext.sparse.ops.strided_map_from_downsample(fine, coarse, inverse[:2], 2)

@@ -22,6 +22,7 @@ __all__ = [
     "plan_rrt",
     "set_linger_us",
     "set_num_threads",
+    "strided_map_from_downsample",
     "voxelize",
 ]
 
@@ -46,6 +47,14 @@ def kernel_map(
     tensor_stride: int = 1,
     dilation: int = 1,
     transposed: bool = False,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
+def strided_map_from_downsample(
+    fine: npt.NDArray[np.int32],
+    coarse: npt.NDArray[np.int32],
+    inverse: npt.NDArray[np.int64],
+    kernel_size: int,
+    *,
+    tensor_stride: int = 1,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
 def downsample(
     coords: npt.NDArray[np.int32], stride: int, *, tensor_stride: int = 1

@@ -172,6 +172,97 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     Ok(KernelMap { offsets, in_idx, out_idx, offset_ptr })
 }
 
+/// The map of a strided convolution whose even kernel equals its stride (TE-NeXt's `k = 2`,
+/// stride 2), read off a [`crate::downsample`] result instead of searched.
+///
+/// With `kernel_size == stride`, the windows do not overlap: input `i` (at `tensor_stride`) pairs
+/// with exactly its own coarse site `inverse[i]`, at offset `(c_in(i) - c_out) / tensor_stride`.
+/// Pairs are grouped by offset and sorted by output row within each (a stable counting sort by
+/// offset: for inputs in ascending key order the outputs already ascend; otherwise each offset is
+/// sorted). The result equals [`kernel_map_with_params`] on the same sets.
+///
+/// Errors: an even `kernel_size` required, `inverse` not of `fine`'s length or pointing outside
+/// `coarse`, or a pair that is not a kernel offset (the sets do not come from one downsample).
+///
+/// ```
+/// use tenext_core::{downsample, kernel_map_with_params, strided_map_from_downsample, KernelMapParams};
+/// let fine = [[0, 0, 0, 0], [0, 1, 0, 0], [0, 2, 0, 1], [0, -1, 3, 3]];
+/// let d = downsample(&fine, 2, 1).unwrap();
+/// let m = strided_map_from_downsample(&fine, &d.coords, &d.inverse, 2, 1).unwrap();
+/// assert_eq!(m, kernel_map_with_params(&fine, &d.coords, KernelMapParams::new(2)).unwrap());
+/// ```
+pub fn strided_map_from_downsample(fine: &[[i32; 4]], coarse: &[[i32; 4]], inverse: &[i64], kernel_size: u32, tensor_stride: i32) -> Result<KernelMap> {
+    if kernel_size == 0 || kernel_size % 2 == 1 || kernel_size > MAX_KERNEL_SIZE {
+        return Err(Error::invalid(format!("kernel_size must be even and at most {MAX_KERNEL_SIZE}, got {kernel_size}")));
+    }
+    if tensor_stride < 1 {
+        return Err(Error::invalid(format!("tensor_stride must be >= 1, got {tensor_stride}")));
+    }
+    if inverse.len() != fine.len() {
+        return Err(Error::invalid(format!("inverse has {} rows, fine has {}", inverse.len(), fine.len())));
+    }
+    if fine.len() > i32::MAX as usize || coarse.len() > i32::MAX as usize {
+        return Err(Error::TooLarge("more than 2^31 rows".into()));
+    }
+    let k = kernel_size as i64;
+    let ts = tensor_stride as i64;
+    // Offset row of every input: (dx * K + dy) * K + dz with d = (c_in - c_out) / ts in 0..K.
+    // One cheap pass (a few operations per row): sequential.
+    let rows: Vec<i64> = fine.iter().zip(inverse).map(|(&c, &o)| {
+        if o < 0 || o as usize >= coarse.len() {
+            return -1;
+        }
+        let q = coarse[o as usize];
+        if c[0] != q[0] {
+            return -2;
+        }
+        let mut row = 0i64;
+        for a in 1..4 {
+            let r = c[a] as i64 - q[a] as i64;
+            if r < 0 || r % ts != 0 || r / ts >= k {
+                return -2;
+            }
+            row = row * k + r / ts;
+        }
+        row
+    }).collect();
+    if let Some(i) = rows.iter().position(|&r| r < 0) {
+        let why = if rows[i] == -1 { "points outside coarse" } else { "is not at a kernel offset of its coarse site" };
+        return Err(Error::invalid(format!("inverse[{i}] = {} {why}", inverse[i])));
+    }
+    let n_offsets = (k * k * k) as usize;
+    let mut offset_ptr = vec![0i64; n_offsets + 1];
+    for &r in &rows {
+        offset_ptr[r as usize + 1] += 1;
+    }
+    for j in 0..n_offsets {
+        offset_ptr[j + 1] += offset_ptr[j];
+    }
+    let mut fill: Vec<usize> = offset_ptr[..n_offsets].iter().map(|&v| v as usize).collect();
+    let (mut in_idx, mut out_idx) = (vec![0i32; fine.len()], vec![0i32; fine.len()]);
+    for (i, &r) in rows.iter().enumerate() {
+        let at = &mut fill[r as usize];
+        in_idx[*at] = i as i32;
+        out_idx[*at] = inverse[i] as i32;
+        *at += 1;
+    }
+    for j in 0..n_offsets {
+        let (lo, hi) = (offset_ptr[j] as usize, offset_ptr[j + 1] as usize);
+        if out_idx[lo..hi].windows(2).any(|w| w[0] >= w[1]) {
+            let mut pairs: Vec<(i32, i32)> = out_idx[lo..hi].iter().copied().zip(in_idx[lo..hi].iter().copied()).collect();
+            pairs.sort_unstable();
+            if pairs.windows(2).any(|w| w[0].0 == w[1].0) {
+                return Err(Error::invalid("two fine rows share a coarse site and an offset (duplicate fine rows)".to_string()));
+            }
+            for (t, (o, i)) in pairs.into_iter().enumerate() {
+                out_idx[lo + t] = o;
+                in_idx[lo + t] = i;
+            }
+        }
+    }
+    Ok(KernelMap { offsets: kernel_offsets(kernel_size), in_idx, out_idx, offset_ptr })
+}
+
 /// A coordinate set sorted by key, split into (b, x, y) columns.
 struct SortedSet {
     /// Sorted position -> caller's row; `None` when the caller's rows are already sorted.
@@ -544,6 +635,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn strided_map_from_a_downsample_equals_the_searched_map() {
+        let mut rng = Lcg::new(9);
+        for &ts in &[1, 2, 4] {
+            for &k in &[2u32, 4] {
+                for &batches in &[1, 3] {
+                    let fine = random_coords(&mut rng, 500, 7, ts, batches);
+                    let mut sorted = fine.clone();
+                    sorted.sort_unstable();
+                    for f in [&fine, &sorted] {
+                        let d = crate::downsample(f, k as i32, ts).unwrap();
+                        let p = KernelMapParams { kernel_size: k, tensor_stride: ts, dilation: 1, transposed: false };
+                        let got = strided_map_from_downsample(f, &d.coords, &d.inverse, k, ts).unwrap();
+                        assert_eq!(got, kernel_map_with_params(f, &d.coords, p).unwrap(), "k{k} ts{ts}");
+                        assert_eq!(got, brute(f, &d.coords, p));
+                    }
+                }
+            }
+        }
+        let fine = [[0, 0, 0, 0], [0, 1, 0, 0]];
+        let d = crate::downsample(&fine, 2, 1).unwrap();
+        assert!(strided_map_from_downsample(&fine, &d.coords, &d.inverse, 3, 1).is_err());
+        assert!(strided_map_from_downsample(&fine, &d.coords, &[0], 2, 1).is_err());
+        assert!(strided_map_from_downsample(&fine, &d.coords, &[0, 5], 2, 1).is_err());
+        // a set that did not come from this downsample: a row two cells away from its "site"
+        assert!(strided_map_from_downsample(&[[0, 4, 0, 0]], &[[0, 0, 0, 0]], &[0], 2, 1).is_err());
     }
 
     #[test]

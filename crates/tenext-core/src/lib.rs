@@ -52,7 +52,9 @@ pub use conv::ConvPlan;
 pub use dense::{layer_norm, linear, Activation, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
-pub use kernel_map::{kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, KernelMap, KernelMapParams, MAX_KERNEL_SIZE};
+pub use kernel_map::{
+    kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, strided_map_from_downsample, KernelMap, KernelMapParams, MAX_KERNEL_SIZE,
+};
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_linger_us, set_num_threads};
 pub use rrt::{plan_rrt, RrtParams, RrtResult, MAX_PLANNING_EXTENT};

@@ -60,6 +60,25 @@ pub fn kernel_map<'py>(
     Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
 }
 
+/// The `kernel_size == stride` (even) strided map read off a downsample's fine-to-coarse map.
+#[pyfunction]
+#[pyo3(signature = (fine, coarse, inverse, kernel_size, *, tensor_stride = 1))]
+pub fn strided_map_from_downsample<'py>(
+    py: Python<'py>,
+    fine: &Bound<'py, PyAny>,
+    coarse: &Bound<'py, PyAny>,
+    inverse: &Bound<'py, PyAny>,
+    kernel_size: u32,
+    tensor_stride: i32,
+) -> PyResult<MapOut<'py>> {
+    let a = extract_2d::<i32>(fine, "fine", "int32 (N, 4)")?;
+    let b = extract_2d::<i32>(coarse, "coarse", "int32 (M, 4)")?;
+    let inv = extract_1d::<i64>(inverse, "inverse", "int64 (N,)")?;
+    let (fa, cb, iv) = (rows::<i32, 4>(&a, "fine", "int32")?, rows::<i32, 4>(&b, "coarse", "int32")?, slice(&inv, "inverse")?);
+    let m = core(py.detach(|| tenext_core::strided_map_from_downsample(fa, cb, iv, kernel_size, tensor_stride)))?;
+    Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
+}
+
 type DownsampleOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>);
 
 #[pyfunction]

@@ -35,6 +35,8 @@ class CoordinateManager:
         self._coords_torch: dict[int, torch.Tensor] = {}
         self._maps: dict[MapKey, MapTensors] = {}
         self._expected: dict[tuple[int, int], set[int]] = {}
+        self._inverse: dict[tuple[int, int], np.ndarray] = {}
+        """(fine stride, coarse stride) -> the fine-to-coarse rows of `downsampled`."""
         self.point_inverse: np.ndarray | None = None
         """int64 (N,): the stride-1 voxel row of every input point, when made from points."""
         self.scan_sizes: list[int] | None = None
@@ -65,8 +67,9 @@ class CoordinateManager:
         target = stride * factor
         if target not in self._coords:
             with timed_map_build():
-                coarse, _ = ops.downsample(self._coords[stride], factor, tensor_stride=stride)
+                coarse, inverse = ops.downsample(self._coords[stride], factor, tensor_stride=stride)
             self._coords[target] = coarse
+            self._inverse[(stride, target)] = inverse
         return target
 
     def expect_kernels(self, stride: int, kernel_sizes: Iterable[int], dilation: int = 1) -> None:
@@ -105,8 +108,14 @@ class CoordinateManager:
             a, b = self._coords[in_stride], self._coords[out_stride]
             down = self._maps.get((out_stride, in_stride, kernel_size, dilation, False)) if transposed else None
             with timed_map_build():
+                inverse = self._inverse.get((in_stride, out_stride))
                 if down is not None:
                     m = _swapped(down, n_out=b.shape[0], n_in=a.shape[0])
+                elif (inverse is not None and dilation == 1 and kernel_size % 2 == 0
+                      and kernel_size * in_stride == out_stride):
+                    # non-overlapping windows: the downsample already says which site each row joins
+                    km = ops.strided_map_from_downsample(a, b, inverse, kernel_size, tensor_stride=in_stride)
+                    m = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
                 else:
                     unit = out_stride if transposed else in_stride
                     km = ops.kernel_map(

@@ -23,6 +23,7 @@ __all__ = [
     "downsample",
     "kernel_map",
     "kernel_offsets",
+    "strided_map_from_downsample",
     "voxelize",
     "voxelize_with_counts",
 ]
@@ -238,6 +239,22 @@ def kernel_map(
         a, b, int(kernel_size), tensor_stride=int(tensor_stride), dilation=int(dilation), transposed=bool(transposed)
     )
     return KernelMap(offsets=offsets, in_idx=in_idx, out_idx=out_idx, offset_ptr=ptr)
+
+
+def strided_map_from_downsample(fine: np.ndarray, coarse: np.ndarray, inverse: np.ndarray, kernel_size: int, *,
+                                tensor_stride: int = 1) -> KernelMap:
+    """The map of a strided conv whose even kernel equals its stride, read off `downsample`'s result.
+
+    Equals ``kernel_map(fine, coarse, kernel_size, tensor_stride=tensor_stride)`` when ``coarse,
+    inverse = downsample(fine, kernel_size, tensor_stride=tensor_stride)``: the windows do not
+    overlap, so each fine row pairs with its own coarse row (O(N), no search). ``ValueError``
+    otherwise.
+    """
+    offsets, in_idx, out_idx, ptr = _core.strided_map_from_downsample(
+        coords_to_numpy(fine, "fine"), coords_to_numpy(coarse, "coarse"), np.ascontiguousarray(inverse, dtype=np.int64),
+        int(kernel_size), tensor_stride=int(tensor_stride),
+    )
+    return KernelMap(offsets, in_idx, out_idx, ptr)
 
 
 def downsample(
