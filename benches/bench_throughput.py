@@ -77,7 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     tenext.set_num_threads(args.threads)
-    print(f"# TE-NeXt throughput, {args.threads} threads, training batch {args.batch}, torch {torch.__version__}")
+    tuned = tenext.tune_allocator()  # as the CLIs do
+    print(f"# TE-NeXt throughput, {args.threads} threads, training batch {args.batch}, torch {torch.__version__}, "
+          f"allocator {'tuned' if tuned else 'default'}")
     print(f"{'scans':<26} {'points/scan':>12} {'inference scans/s':>18} {'training scans/s':>17}")
     sets = ["simulated"] + (["real"] if REAL.is_dir() else [])
     for which in sets:
