@@ -150,7 +150,7 @@ impl Blocked {
             for s in self.block_ptr[b]..self.block_ptr[b + 1] {
                 let k = self.seg_k[s] as usize;
                 let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
-                simd::fma_rows(isa, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+                simd::fma_rows(isa, true, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
             }
         });
         out

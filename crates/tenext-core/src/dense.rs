@@ -114,7 +114,8 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
             block.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
         }
         let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();
-        simd::fma_rows(isa, x, c_in, weight, c_out, &idx, &idx, r0, block);
+        // Without a bias the kernel overwrites the rows and never reads the fresh buffer.
+        simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &idx, &idx, r0, block);
         if let Some(nm) = norm {
             let mut scratch = vec![0f32; c_out];
             let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);

@@ -14,45 +14,46 @@
 
 /// `out[dst[j] - base] += x[src[j]] @ w` for every pair `j`, where rows of `x` have `cin` values,
 /// rows of `out` `cout` values, and `w` is `cin x cout` row-major. `dst` values are distinct.
+/// Without `ACC` the rows are overwritten (`=` instead of `+=`): the kernel never reads `out`.
 #[inline(always)]
-pub(super) fn fma_rows<const WIDE: bool>( x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
     let mut col0 = 0;
     while col0 < cout {
         let rem = cout - col0;
         let step = if rem >= 64 {
             if WIDE {
-                fma_tile::<64, 4>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<64, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
                 64
             } else {
-                fma_tile::<32, 3>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<32, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
                 32
             }
         } else if rem >= 32 {
             if WIDE {
-                fma_tile::<32, 6>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<32, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             } else {
-                fma_tile::<32, 3>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<32, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             }
             32
         } else if rem >= 24 {
             if WIDE {
-                fma_tile::<24, 8>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<24, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             } else {
-                fma_tile::<24, 4>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<24, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             }
             24
         } else if rem >= 16 {
             if WIDE {
-                fma_tile::<16, 8>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<16, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             } else {
-                fma_tile::<16, 6>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             }
             16
         } else if rem >= 8 {
-            fma_tile::<8, 8>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<8, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             8
         } else {
-            fma_tile::<1, 8>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<1, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             1
         };
         col0 += step;
@@ -61,31 +62,33 @@ pub(super) fn fma_rows<const WIDE: bool>( x: &[f32], cin: usize, w: &[f32], cout
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn fma_tile<const T: usize, const R: usize>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
     let n = src.len().min(dst.len());
     let mut j = 0;
     while j + R <= n {
-        fma_block::<T, R>(x, cin, w, cout, col0, &src[j..j + R], &dst[j..j + R], base, out);
+        fma_block::<T, R, ACC>(x, cin, w, cout, col0, &src[j..j + R], &dst[j..j + R], base, out);
         j += R;
     }
     while j < n {
-        fma_block::<T, 1>(x, cin, w, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
+        fma_block::<T, 1, ACC>(x, cin, w, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
         j += 1;
     }
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn fma_block<const T: usize, const R: usize>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+fn fma_block<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
     let mut xs: [&[f32]; R] = [&[]; R];
     for r in 0..R {
         let s = src[r] as usize * cin;
         xs[r] = &x[s..s + cin];
     }
     let mut acc = [[0f32; T]; R];
-    for r in 0..R {
-        let d = (dst[r] as usize - base) * cout + col0;
-        acc[r].copy_from_slice(&out[d..d + T]);
+    if ACC {
+        for r in 0..R {
+            let d = (dst[r] as usize - base) * cout + col0;
+            acc[r].copy_from_slice(&out[d..d + T]);
+        }
     }
     for c in 0..cin {
         let wr: &[f32] = &w[c * cout + col0..c * cout + col0 + T];

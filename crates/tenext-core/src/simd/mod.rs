@@ -81,21 +81,32 @@ pub fn simd_isa() -> &'static str {
 }
 
 /// `out[dst[j] - base] += x[src[j]] @ w` for every pair `j` (`w` is `cin x cout` row-major, `dst`
-/// values distinct). Falls back to the scalar twin for an ISA the CPU lacks.
+/// values distinct); with `accumulate` false, `=` instead of `+=` (the rows' old values are never
+/// read). Falls back to the scalar twin for an ISA the CPU lacks.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn fma_rows(isa: Isa, x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+pub(crate) fn fma_rows(isa: Isa, accumulate: bool, x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize,
+                       out: &mut [f32]) {
+    macro_rules! run {
+        ($m:ident :: $f:ident, $($wide:literal)?) => {
+            if accumulate {
+                $m::$f::<$($wide,)? true>(x, cin, w, cout, src, dst, base, out)
+            } else {
+                $m::$f::<$($wide,)? false>(x, cin, w, cout, src, dst, base, out)
+            }
+        };
+    }
     #[cfg(target_arch = "x86_64")]
     if isa.is_supported() {
         match isa {
             // SAFETY: `is_supported` checked the CPU features the function is compiled for.
-            Isa::Avx512f => return unsafe { x86::fma_rows_avx512(x, cin, w, cout, src, dst, base, out) },
+            Isa::Avx512f => return unsafe { run!(x86::fma_rows_avx512,) },
             // SAFETY: as above.
-            Isa::Avx2Fma => return unsafe { x86::fma_rows_avx2(x, cin, w, cout, src, dst, base, out) },
+            Isa::Avx2Fma => return unsafe { run!(x86::fma_rows_avx2,) },
             Isa::Scalar => {}
         }
     }
     let _ = isa;
-    kernels::fma_rows::<false>(x, cin, w, cout, src, dst, base, out)
+    run!(kernels::fma_rows, false)
 }
 
 /// `acc += sum_j x[src[j]]^T @ g[dst[j]]` (`acc` `cin x cout`, rows of `x` `cin`, of `g` `cout`).
@@ -239,7 +250,7 @@ mod tests {
             let base = 5;
             let init = rand_vec(&mut rng, 80 * cout);
             let mut expect = init.clone();
-            kernels::fma_rows::<false>(&x, cin, &w, cout, &src, &dst, base, &mut expect);
+            kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut expect);
             // a naive loop with the same fused multiply-add order
             let mut naive = init.clone();
             for (&s, &d) in src.iter().zip(&dst) {
@@ -254,8 +265,18 @@ mod tests {
             assert_eq!(expect, naive, "scalar twin vs naive, cin {cin} cout {cout}");
             for isa in all_isas() {
                 let mut got = init.clone();
-                fma_rows(isa, &x, cin, &w, cout, &src, &dst, base, &mut got);
+                fma_rows(isa, true, &x, cin, &w, cout, &src, &dst, base, &mut got);
                 assert_eq!(got, expect, "fma_rows {isa:?} cin {cin} cout {cout}");
+                // overwriting: the destination rows equal accumulating onto zeros, the others keep their values
+                let mut zeroed = init.clone();
+                for &d in &dst {
+                    zeroed[(d as usize - base) * cout..(d as usize - base + 1) * cout].fill(0.0);
+                }
+                let mut onto_zero = zeroed.clone();
+                kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut onto_zero);
+                let mut over = init.clone();
+                fma_rows(isa, false, &x, cin, &w, cout, &src, &dst, base, &mut over);
+                assert_eq!(over, onto_zero, "fma_rows overwrite {isa:?} cin {cin} cout {cout}");
             }
 
             let n_out = 80;
