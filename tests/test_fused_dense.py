@@ -100,6 +100,31 @@ def test_conv_norm_act_fused_equals_the_module_path(act) -> None:  # noqa: ANN00
     bn = ConvNormAct(tn.Conv3d(8, 24, 3), tn.BatchNorm(24), act()).eval()
     fast, ref = _both_paths(bn, _cloud(6, 8))
     _close(fast, ref)
+    with_bias = _randomise(ConvNormAct(tn.Conv3d(8, 24, 3, bias=True), tn.LayerNorm(24), act()), 10)
+    fast, ref = _both_paths(with_bias, _cloud(6, 8))  # a bias takes the separate norm pass
+    _close(fast, ref)
+
+
+def test_strided_and_transposed_conv_norm_act_fused_equal_the_module_path() -> None:
+    x = _cloud(11, 16, n=6000)
+    down = _randomise(ConvNormAct(tn.Conv3d(16, 32, 2, stride=2), tn.LayerNorm(32), tn.ReLU()), 12)
+    up = _randomise(ConvNormAct(tn.ConvTranspose3d(32, 16, 2, stride=2), tn.LayerNorm(16), tn.ReLU()), 13)
+    fast, ref = _both_paths(lambda t: up(down(t)), x)
+    _close(fast, ref)
+
+
+def test_fused_conv_norm_rejects_half_a_norm() -> None:
+    x = _cloud(14, 4)
+    conv = tn.Conv3d(4, 8, 3)
+    m = x.manager.kernel_map(1, 1, 3, 1, False)
+    plan = m.plan(len(x))
+    f, w = x.feats.numpy(), conv.weight.detach().numpy()
+    with pytest.raises(ValueError, match="both gamma and beta"):
+        plan.forward(f, w, gamma=np.ones(8, np.float32))
+    with pytest.raises(ValueError, match="both gamma and beta"):
+        plan.forward(f, w, act="relu")
+    with pytest.raises(ValueError, match="gamma has 7 values"):
+        plan.forward(f, w, gamma=np.ones(7, np.float32), beta=np.zeros(8, np.float32))
 
 
 def test_fast_path_only_without_grad_in_float32_on_the_fused_backend(monkeypatch) -> None:  # noqa: ANN001

@@ -103,7 +103,16 @@ class ConvPlan:
     def n_offsets(self) -> int: ...
     @property
     def n_pairs(self) -> int: ...
-    def forward(self, feats: npt.NDArray[np.float32], weight: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+    def forward(
+        self,
+        feats: npt.NDArray[np.float32],
+        weight: npt.NDArray[np.float32],
+        *,
+        gamma: npt.NDArray[np.float32] | None = None,
+        beta: npt.NDArray[np.float32] | None = None,
+        eps: float = 1e-5,
+        act: str = "identity",
+    ) -> npt.NDArray[np.float32]: ...
     def backward_features(
         self, grad_out: npt.NDArray[np.float32], weight: npt.NDArray[np.float32]
     ) -> npt.NDArray[np.float32]: ...

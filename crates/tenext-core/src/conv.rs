@@ -15,6 +15,7 @@
 
 use crate::error::{Error, Result};
 use crate::parallel;
+use crate::dense::RowNorm;
 use crate::simd::{self, Isa};
 
 /// Pairs per weight-gradient task (fixed, so that the summation order is too).
@@ -138,8 +139,9 @@ impl Blocked {
         Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst })
     }
 
-    /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`.
-    fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize) -> Vec<f32> {
+    /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`;
+    /// then, if given, `norm` on every row of the block while it is in cache.
+    fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: Option<&RowNorm<'_>>) -> Vec<f32> {
         let mut out = parallel::zeros(self.n_dst * cb);
         if cb == 0 || self.n_dst == 0 {
             return out;
@@ -151,6 +153,10 @@ impl Blocked {
                 let k = self.seg_k[s] as usize;
                 let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
                 simd::fma_rows(isa, true, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+            }
+            if let Some(nm) = norm {
+                let mut scratch = vec![0f32; cb];
+                simd::norm_act_rows(isa, nm.act.code(), None, cb, nm.gamma, nm.beta, nm.eps, None, block, &mut scratch);
             }
         });
         out
@@ -238,7 +244,25 @@ impl ConvPlan {
     pub fn forward(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
         check_len("feats", feats.len(), self.n_in, c_in)?;
         self.check_weight(weight, c_in, c_out)?;
-        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out))
+        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, None))
+    }
+
+    /// [`forward`](Self::forward), then `norm` (LayerNorm + activation) on every output row, fused
+    /// into the same pass over each block of rows (inference: no gradient).
+    ///
+    /// ```
+    /// use tenext_core::{Activation, ConvPlan, RowNorm};
+    /// let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+    /// let w = [1.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 2.0]; // K = 2, C = 2: identity and 2 x identity
+    /// let norm = RowNorm { gamma: &[1.0, 1.0], beta: &[0.0, 0.0], eps: 1e-5, act: Activation::Relu };
+    /// let y = plan.forward_norm(&[1.0, 2.0, 3.0, 4.0], &w, 2, 2, &norm).unwrap(); // (7, 10) normalised
+    /// assert!(y[0] == 0.0 && (y[1] - 1.0).abs() < 1e-4);
+    /// ```
+    pub fn forward_norm(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize, norm: &RowNorm<'_>) -> Result<Vec<f32>> {
+        check_len("feats", feats.len(), self.n_in, c_in)?;
+        self.check_weight(weight, c_in, c_out)?;
+        crate::dense::check_norm(norm, c_out)?;
+        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, Some(norm)))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `feats`:
@@ -268,7 +292,7 @@ impl ConvPlan {
             .get_or_init(|| Blocked::build(self.fwd.dst.clone(), self.fwd.src.clone(), &self.offset_ptr, self.n_in, "input"))
             .as_ref()
             .map_err(Clone::clone)?;
-        Ok(bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in))
+        Ok(bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in, None))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `weight`:
@@ -406,6 +430,32 @@ mod tests {
                 }
                 assert!(runs.windows(2).all(|r| r[0] == r[1]), "results differ between thread counts ({ci}, {co})");
             }
+        }
+        crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn forward_norm_equals_forward_then_layer_norm_at_any_thread_count() {
+        use crate::dense::{layer_norm, Activation};
+        let mut rng = Lcg::new(12);
+        let case = scan_case(3);
+        let plan = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
+        for (ci, co) in [(1, 32), (16, 24), (32, 96)] {
+            let x = rand_vec(&mut rng, case.n_in * ci);
+            let w = rand_vec(&mut rng, plan.n_offsets() * ci * co);
+            let (gamma, beta) = (rand_vec(&mut rng, co), rand_vec(&mut rng, co));
+            for act in [Activation::Identity, Activation::Relu, Activation::Gelu] {
+                let norm = RowNorm { gamma: &gamma, beta: &beta, eps: 1e-5, act };
+                let expect = layer_norm(&plan.forward(&x, &w, ci, co).unwrap(), case.n_out, co, &norm, None).unwrap();
+                crate::set_num_threads(1);
+                let one = plan.forward_norm(&x, &w, ci, co, &norm).unwrap();
+                crate::set_num_threads(3);
+                let three = plan.forward_norm(&x, &w, ci, co, &norm).unwrap();
+                assert_eq!(one, expect, "{act:?} ({ci}, {co})");
+                assert_eq!(three, expect, "{act:?} ({ci}, {co}) at 3 threads");
+            }
+            let bad = RowNorm { gamma: &gamma[..co - 1], beta: &beta, eps: 1e-5, act: Activation::Relu };
+            assert!(matches!(plan.forward_norm(&x, &w, ci, co, &bad), Err(Error::InvalidArgument(_))));
         }
         crate::set_num_threads(2);
     }

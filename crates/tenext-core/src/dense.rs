@@ -27,7 +27,7 @@ pub enum Activation {
 }
 
 impl Activation {
-    fn code(self) -> Act {
+    pub(crate) fn code(self) -> Act {
         match self {
             Activation::Identity => Act::Identity,
             Activation::Relu => Act::Relu,
@@ -61,7 +61,7 @@ fn rows_times(what: &str, n_rows: usize, c: usize) -> Result<usize> {
     n_rows.checked_mul(c).ok_or_else(|| Error::TooLarge(format!("{what}: {n_rows} x {c} overflows")))
 }
 
-fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
+pub(crate) fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
     check_len("gamma", norm.gamma.len(), c)?;
     check_len("beta", norm.beta.len(), c)?;
     if !(norm.eps.is_finite() && norm.eps > 0.0) {

@@ -47,7 +47,20 @@ impl PyConvPlan {
         self.inner.n_pairs()
     }
 
-    fn forward<'py>(&self, py: Python<'py>, feats: &Bound<'py, PyAny>, weight: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    /// The convolution; with `gamma` and `beta`, then LayerNorm + `act` on every output row in the
+    /// same pass (inference).
+    #[pyo3(signature = (feats, weight, *, gamma = None, beta = None, eps = 1e-5, act = "identity"))]
+    #[allow(clippy::too_many_arguments)]
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        feats: &Bound<'py, PyAny>,
+        weight: &Bound<'py, PyAny>,
+        gamma: Option<&Bound<'py, PyAny>>,
+        beta: Option<&Bound<'py, PyAny>>,
+        eps: f32,
+        act: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let f = extract_2d::<f32>(feats, "feats", "float32 (N_in, C_in)")?;
         let w = extract_3d(weight, "weight", "float32 (K, C_in, C_out)")?;
         let (fs, [_, ci]) = matrix(&f, "feats")?;
@@ -55,7 +68,16 @@ impl PyConvPlan {
         if wi != ci {
             return Err(shape_mismatch("weight", &[w_k(&w), wi, co], &format!("(K, {ci}, C_out)")));
         }
-        let out = core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?;
+        let act = crate::dense::activation(act)?;
+        let out = match (gamma, beta) {
+            (None, None) if act == tenext_core::Activation::Identity => core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?,
+            (Some(g), Some(b)) => {
+                let (ga, ba) = (extract_1d::<f32>(g, "gamma", "float32 (C_out,)")?, extract_1d::<f32>(b, "beta", "float32 (C_out,)")?);
+                let norm = tenext_core::RowNorm { gamma: slice(&ga, "gamma")?, beta: slice(&ba, "beta")?, eps, act };
+                core(py.detach(|| self.inner.forward_norm(fs, ws, ci, co, &norm)))?
+            }
+            _ => return Err(PyValueError::new_err("give both gamma and beta (an activation needs them), or neither")),
+        };
         vec_to_numpy_shaped(py, out, [self.inner.n_out(), co])
     }
 

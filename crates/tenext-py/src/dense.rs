@@ -8,7 +8,7 @@ use crate::convert::{extract_1d, extract_2d, matrix, slice, vec_to_numpy_shaped}
 use crate::error::{core, PyResult};
 use tenext_core::{Activation, RowNorm};
 
-fn activation(name: &str) -> PyResult<Activation> {
+pub(crate) fn activation(name: &str) -> PyResult<Activation> {
     match name {
         "identity" => Ok(Activation::Identity),
         "relu" => Ok(Activation::Relu),

@@ -16,6 +16,7 @@ from torch import nn
 
 import tenext.nn as tn
 from tenext.models.blocks import BasicBlock, Bottleneck, ConvNeXtBlock, SEBasicBlock, TeNextBlock, get_act_layer, get_norm_layer
+from tenext.nn import _fused
 from tenext.sparse.tensor import SparseTensor, cat
 
 __all__ = ["ConvNormAct", "SparseUNet", "UNetConfig", "drop_path_rates"]
@@ -68,6 +69,10 @@ class ConvNormAct(nn.Sequential):
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
         """Convolve, then normalise and activate."""
         conv, norm, act = self
+        if isinstance(norm, tn.LayerNorm) and conv.bias is None and _fused.use_fast_path(x.feats, conv.weight):
+            params, name = _fused.norm_params(norm), _fused.activation_name(act)
+            if params is not None and name is not None:
+                return conv.forward_norm_act(x, params, name)  # the norm in the conv's own pass
         h = conv(x)
         if isinstance(norm, tn.LayerNorm):
             return norm.forward_act(h, act)

@@ -7,8 +7,8 @@ import math
 import torch
 from torch import nn
 
-from tenext.sparse.conv import sparse_conv
-from tenext.sparse.ops import kernel_offsets
+from tenext.sparse.conv import MapTensors, sparse_conv
+from tenext.sparse.ops import fused_conv_forward, kernel_offsets
 from tenext.sparse.tensor import SparseTensor
 
 __all__ = ["Conv3d", "ConvTranspose3d"]
@@ -40,14 +40,25 @@ class _SparseConvBase(nn.Module):
     def _output_stride(self, x: SparseTensor) -> int:
         raise NotImplementedError
 
-    def forward(self, x: SparseTensor) -> SparseTensor:
-        """Convolve ``x``; the output lives on the coordinate set at the output stride."""
+    def _map(self, x: SparseTensor) -> tuple[int, MapTensors]:
         if not isinstance(x, SparseTensor):
             raise TypeError(f"expected a SparseTensor, got {type(x).__name__}")
         if x.feats.shape[1] != self.in_channels:
             raise ValueError(f"{type(self).__name__} expects {self.in_channels} input channels, got {x.feats.shape[1]}")
         out_stride = self._output_stride(x)
-        m = x.manager.kernel_map(x.stride, out_stride, self.kernel_size, self.dilation, self.transposed)
+        return out_stride, x.manager.kernel_map(x.stride, out_stride, self.kernel_size, self.dilation, self.transposed)
+
+    def forward_norm_act(self, x: SparseTensor, norm: tuple[torch.Tensor, torch.Tensor, float], act: str) -> SparseTensor:
+        """Inference only (no bias): ``act(LayerNorm(conv(x)))`` with the norm fused into the conv's pass."""
+        if self.bias is not None:
+            raise ValueError("the fused conv-norm path has no bias")
+        out_stride, m = self._map(x)
+        out = fused_conv_forward(m.plan(int(x.feats.shape[0])), x.feats, self.weight, norm=norm, act=act)
+        return SparseTensor(out, x.manager.coords_torch(out_stride), out_stride, manager=x.manager)
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        """Convolve ``x``; the output lives on the coordinate set at the output stride."""
+        out_stride, m = self._map(x)
         out = sparse_conv(x.feats, self.weight, m)
         if self.bias is not None:
             out = out + self.bias

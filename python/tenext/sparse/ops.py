@@ -314,9 +314,17 @@ def _f32_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().contiguous().numpy()
 
 
-def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """``out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`` in the Rust core (float32)."""
-    return torch.from_numpy(plan.forward(_f32_numpy(feats), _f32_numpy(weight)))
+def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor, *,
+                       norm: tuple[torch.Tensor, torch.Tensor, float] | None = None, act: str = "identity") -> torch.Tensor:
+    """``out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`` in the Rust core (float32).
+
+    With ``norm = (gamma, beta, eps)``, then ``act(LayerNorm(out))`` per row in the same pass (no gradient).
+    """
+    if norm is None:
+        return torch.from_numpy(plan.forward(_f32_numpy(feats), _f32_numpy(weight)))
+    gamma, beta, eps = norm
+    return torch.from_numpy(plan.forward(_f32_numpy(feats), _f32_numpy(weight), gamma=_f32_numpy(gamma),
+                                         beta=_f32_numpy(beta), eps=float(eps), act=act))
 
 
 def fused_conv_backward_features(plan: _core.ConvPlan, grad_out: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
