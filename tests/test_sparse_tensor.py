@@ -282,6 +282,17 @@ def test_smaller_kernel_cut_from_an_expected_larger_one_equals_a_fresh_search(sm
     assert cut.offset_ptr == [int(v) for v in fresh.offset_ptr]
     ptr = cut.offset_ptr
     assert cut.active == [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
+    # its fused plan is cut from the larger map's plan; it computes what a plan of the fresh map does
+    n = mgr.coords(stride).shape[0]
+    f = rng.normal(size=(n, 3)).astype(np.float32)
+    w = rng.normal(size=(small**3, 3, 5)).astype(np.float32)
+    g = rng.normal(size=(n, 5)).astype(np.float32)
+    fresh_plan = tenext.sparse.ops.conv_plan(fresh.in_idx, fresh.out_idx, fresh.offset_ptr, n, n)
+    plan = cut.plan(n)
+    assert cut._sub_of is not None and plan.n_pairs == fresh_plan.n_pairs
+    np.testing.assert_array_equal(plan.forward(f, w), fresh_plan.forward(f, w))
+    np.testing.assert_array_equal(plan.backward_features(g, w), fresh_plan.backward_features(g, w))
+    np.testing.assert_array_equal(plan.backward_weight(f, g), fresh_plan.backward_weight(f, g))
 
 
 def test_even_or_unexpected_kernels_are_searched_directly() -> None:

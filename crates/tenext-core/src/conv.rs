@@ -209,6 +209,58 @@ impl ConvPlan {
         Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
     }
 
+    /// The plan of the map made of offsets `rows[0], rows[1], ...` of this one (new weight row `j`
+    /// is old offset `rows[j]`), without rebuilding it: the pairs of those offsets are copied and
+    /// the block segments are those of this plan, filtered. A submanifold map of a smaller odd
+    /// kernel is such a subset of a larger one's (see `CoordinateManager.expect_kernels`).
+    ///
+    /// Errors: `rows` not strictly increasing or an offset out of range.
+    ///
+    /// ```
+    /// use tenext_core::ConvPlan;
+    /// let plan = ConvPlan::new(&[0, 1, 0], &[0, 1, 1], &[0, 2, 3], 2, 2).unwrap();
+    /// let sub = plan.sub_kernel(&[1]).unwrap(); // only old offset 1: row 0 -> row 1
+    /// assert_eq!(sub.forward(&[1.0, 2.0], &[10.0], 1, 1).unwrap(), vec![0.0, 10.0]);
+    /// ```
+    pub fn sub_kernel(&self, rows: &[usize]) -> Result<ConvPlan> {
+        if let Some(w) = rows.windows(2).find(|w| w[0] >= w[1]) {
+            return Err(Error::invalid(format!("sub-kernel rows must be strictly increasing, got {} then {}", w[0], w[1])));
+        }
+        if let Some(&r) = rows.iter().find(|&&r| r >= self.n_offsets) {
+            return Err(Error::IndexOutOfBounds { what: "sub-kernel row".into(), index: r as i64, len: self.n_offsets });
+        }
+        let mut new_of = vec![u32::MAX; self.n_offsets];
+        let mut offset_ptr = vec![0usize; rows.len() + 1];
+        for (j, &r) in rows.iter().enumerate() {
+            new_of[r] = j as u32;
+            offset_ptr[j + 1] = offset_ptr[j] + self.offset_ptr[r + 1] - self.offset_ptr[r];
+        }
+        let p = &self.fwd;
+        let mut src = Vec::with_capacity(offset_ptr[rows.len()]);
+        let mut dst = Vec::with_capacity(offset_ptr[rows.len()]);
+        for &r in rows {
+            src.extend_from_slice(&p.src[self.offset_ptr[r]..self.offset_ptr[r + 1]]);
+            dst.extend_from_slice(&p.dst[self.offset_ptr[r]..self.offset_ptr[r + 1]]);
+        }
+        let n_blocks = p.block_ptr.len() - 1;
+        let (mut block_ptr, mut seg_k, mut seg_lo, mut seg_hi) = (vec![0usize; n_blocks + 1], Vec::new(), Vec::new(), Vec::new());
+        for b in 0..n_blocks {
+            for s in p.block_ptr[b]..p.block_ptr[b + 1] {
+                let k = p.seg_k[s] as usize;
+                let j = new_of[k];
+                if j != u32::MAX {
+                    let shift = offset_ptr[j as usize] as isize - self.offset_ptr[k] as isize;
+                    seg_k.push(j);
+                    seg_lo.push((p.seg_lo[s] as isize + shift) as usize);
+                    seg_hi.push((p.seg_hi[s] as isize + shift) as usize);
+                }
+            }
+            block_ptr[b + 1] = seg_k.len();
+        }
+        let fwd = Blocked { rows_per_block: p.rows_per_block, n_dst: p.n_dst, block_ptr, seg_k, seg_lo, seg_hi, src, dst };
+        Ok(ConvPlan { n_in: self.n_in, n_out: self.n_out, n_offsets: rows.len(), offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
+    }
+
     /// Number of input rows.
     pub fn n_in(&self) -> usize {
         self.n_in
@@ -458,6 +510,31 @@ mod tests {
             assert!(matches!(plan.forward_norm(&x, &w, ci, co, &bad), Err(Error::InvalidArgument(_))));
         }
         crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn a_sub_kernel_plan_equals_the_plan_of_the_sub_map() {
+        let mut rng = Lcg::new(13);
+        let c = crate::test_utils::lidar_like_voxels(7, 20_000, 0.2);
+        let big = crate::kernel_map(&c, &c, 5).unwrap();
+        let small = crate::kernel_map(&c, &c, 3).unwrap();
+        let rows: Vec<usize> = crate::kernel_offsets(3)
+            .iter()
+            .map(|d| (((d[0] + 2) * 5 + d[1] + 2) * 5 + d[2] + 2) as usize)
+            .collect();
+        let plan = ConvPlan::new(&big.in_idx, &big.out_idx, &big.offset_ptr, c.len(), c.len()).unwrap();
+        let sub = plan.sub_kernel(&rows).unwrap();
+        let direct = ConvPlan::new(&small.in_idx, &small.out_idx, &small.offset_ptr, c.len(), c.len()).unwrap();
+        assert_eq!(sub.n_pairs(), direct.n_pairs());
+        let (ci, co) = (8, 16);
+        let x = rand_vec(&mut rng, c.len() * ci);
+        let w = rand_vec(&mut rng, 27 * ci * co);
+        let g = rand_vec(&mut rng, c.len() * co);
+        assert_eq!(sub.forward(&x, &w, ci, co).unwrap(), direct.forward(&x, &w, ci, co).unwrap());
+        assert_eq!(sub.backward_features(&g, &w, ci, co).unwrap(), direct.backward_features(&g, &w, ci, co).unwrap());
+        assert_eq!(sub.backward_weight(&x, &g, ci, co).unwrap(), direct.backward_weight(&x, &g, ci, co).unwrap());
+        assert!(matches!(plan.sub_kernel(&[3, 2]), Err(Error::InvalidArgument(_))));
+        assert!(matches!(plan.sub_kernel(&[125]), Err(Error::IndexOutOfBounds { .. })));
     }
 
     #[test]

@@ -30,6 +30,12 @@ impl PyConvPlan {
         Ok(PyConvPlan { inner })
     }
 
+    /// The plan of the map made of these offsets of this one (strictly increasing), without a rebuild.
+    fn sub_kernel(&self, py: Python<'_>, rows: Vec<usize>) -> PyResult<Self> {
+        let inner = core(py.detach(|| self.inner.sub_kernel(&rows)))?;
+        Ok(PyConvPlan { inner })
+    }
+
     #[getter]
     fn n_in(&self) -> usize {
         self.inner.n_in()

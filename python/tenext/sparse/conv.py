@@ -89,6 +89,8 @@ class MapTensors:
     _torch_idx: tuple[torch.Tensor, torch.Tensor] | None = field(default=None, repr=False)
     _plan: _core.ConvPlan | None = field(default=None, repr=False)
     _device_idx: dict[str, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
+    _sub_of: tuple[MapTensors, list[int]] | None = field(default=None, repr=False)
+    """(larger map, its offsets that make up this one): the plan is cut from that map's plan."""
 
     @classmethod
     def from_map(cls, kmap: KernelMap, n_out: int, n_in: int | None = None) -> MapTensors:
@@ -113,11 +115,19 @@ class MapTensors:
         return self._indices()[1]
 
     def plan(self, n_in: int) -> _core.ConvPlan:
-        """The fused kernels' plan of this map, built on first use and cached."""
+        """The fused kernels' plan of this map, built on first use and cached.
+
+        A map cut from a larger one (``_sub_of``) takes its plan from that map's plan, which it then
+        builds if needed (the larger map's own convolution uses it too).
+        """
         if self._plan is None or self._plan.n_in != n_in:
+            parent = self._sub_of[0].plan(n_in) if self._sub_of is not None else None
             ptr = np.asarray(self.offset_ptr, dtype=np.int64)
             with timed_map_build():
-                self._plan = _ops.conv_plan(self.pairs_in, self.pairs_out, ptr, n_in, self.n_out)
+                if parent is not None and self._sub_of is not None:
+                    self._plan = parent.sub_kernel(self._sub_of[1])
+                else:
+                    self._plan = _ops.conv_plan(self.pairs_in, self.pairs_out, ptr, n_in, self.n_out)
         return self._plan
 
     def indices_on(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
