@@ -15,7 +15,6 @@ interrupt to the other cores. On the 2-core development VM that was a fifth of `
 
 from __future__ import annotations
 
-import ctypes
 import os
 import sys
 
@@ -35,6 +34,8 @@ def tune_allocator() -> bool:
     """
     if os.environ.get("TENEXT_TUNE_ALLOCATOR", "1").strip() == "0" or not sys.platform.startswith("linux"):
         return False
+    import ctypes  # here, not at `import tenext`: only the processes that tune pay for it
+
     try:
         libc = ctypes.CDLL(None)
         libc.gnu_get_libc_version  # noqa: B018  (glibc only: musl's mallopt is a no-op)

@@ -13,7 +13,7 @@
 //! Shapes follow `rows @ weight`: features `(N_in, C_in)`, weight `(K, C_in, C_out)`, output
 //! `(N_out, C_out)`, all row-major `f32`.
 
-use crate::error::{Error, Result};
+use crate::error::{check_matrix_len, Error, Result};
 use crate::parallel;
 use crate::dense::RowNorm;
 use crate::simd::{self, Isa};
@@ -156,19 +156,11 @@ impl Blocked {
             }
             if let Some(nm) = norm {
                 let mut scratch = vec![0f32; cb];
-                simd::norm_act_rows(isa, nm.act.code(), None, cb, nm.gamma, nm.beta, nm.eps, None, block, &mut scratch);
+                simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block, &mut scratch);
             }
         });
         out
     }
-}
-
-fn check_len(what: &str, got: usize, rows: usize, cols: usize) -> Result<()> {
-    let want = rows.checked_mul(cols).ok_or_else(|| Error::TooLarge(format!("{what}: {rows} x {cols} overflows")))?;
-    if got != want {
-        return Err(Error::invalid(format!("{what} has {got} values, expected {rows} x {cols} = {want}")));
-    }
-    Ok(())
 }
 
 impl ConvPlan {
@@ -280,7 +272,7 @@ impl ConvPlan {
 
     fn check_weight(&self, weight: &[f32], c_in: usize, c_out: usize) -> Result<()> {
         let per = c_in.checked_mul(c_out).ok_or_else(|| Error::TooLarge("C_in x C_out overflows".into()))?;
-        check_len("weight", weight.len(), self.n_offsets, per)
+        check_matrix_len("weight", weight.len(), self.n_offsets, per)
     }
 
     /// `out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`: feats `(N_in, C_in)`, weight
@@ -294,7 +286,7 @@ impl ConvPlan {
     /// assert_eq!(plan.forward(&[1.0, 2.0, 3.0, 4.0], &w, 2, 2).unwrap(), vec![7.0, 10.0]);
     /// ```
     pub fn forward(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
-        check_len("feats", feats.len(), self.n_in, c_in)?;
+        check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
         self.check_weight(weight, c_in, c_out)?;
         Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, None))
     }
@@ -311,7 +303,7 @@ impl ConvPlan {
     /// assert!(y[0] == 0.0 && (y[1] - 1.0).abs() < 1e-4);
     /// ```
     pub fn forward_norm(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize, norm: &RowNorm<'_>) -> Result<Vec<f32>> {
-        check_len("feats", feats.len(), self.n_in, c_in)?;
+        check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
         self.check_weight(weight, c_in, c_out)?;
         crate::dense::check_norm(norm, c_out)?;
         Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, Some(norm)))
@@ -327,7 +319,7 @@ impl ConvPlan {
     /// assert_eq!(plan.backward_features(&[2.0], &w, 1, 1).unwrap(), vec![6.0, 10.0]);
     /// ```
     pub fn backward_features(&self, grad_out: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
-        check_len("grad_out", grad_out.len(), self.n_out, c_out)?;
+        check_matrix_len("grad_out", grad_out.len(), self.n_out, c_out)?;
         self.check_weight(weight, c_in, c_out)?;
         // W[k]^T, (K, C_out, C_in), once per call
         let mut wt = vec![0f32; weight.len()];
@@ -356,8 +348,8 @@ impl ConvPlan {
     /// assert_eq!(plan.backward_weight(&[1.0, 2.0], &[3.0], 1, 1).unwrap(), vec![3.0, 6.0]);
     /// ```
     pub fn backward_weight(&self, feats: &[f32], grad_out: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
-        check_len("feats", feats.len(), self.n_in, c_in)?;
-        check_len("grad_out", grad_out.len(), self.n_out, c_out)?;
+        check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
+        check_matrix_len("grad_out", grad_out.len(), self.n_out, c_out)?;
         let kw = c_in.checked_mul(c_out).ok_or_else(|| Error::TooLarge("C_in x C_out overflows".into()))?;
         let mut grad = vec![0f32; self.n_offsets * kw];
         if kw == 0 {

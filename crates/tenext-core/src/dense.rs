@@ -8,9 +8,9 @@
 //! is computed by one task in a fixed order, so the result does not depend on the thread count.
 //! No gradient: training takes the torch path.
 
-use crate::error::{Error, Result};
+use crate::error::{check_len, check_matrix_len, rows_times, Error, Result};
 use crate::parallel;
-use crate::simd::{self, Act, Isa};
+use crate::simd::{self, Isa};
 
 /// Rows per task of [`linear`] and [`layer_norm`].
 const BLOCK_ROWS: usize = 128;
@@ -26,16 +26,6 @@ pub enum Activation {
     Gelu,
 }
 
-impl Activation {
-    pub(crate) fn code(self) -> Act {
-        match self {
-            Activation::Identity => Act::Identity,
-            Activation::Relu => Act::Relu,
-            Activation::Gelu => Act::Gelu,
-        }
-    }
-}
-
 /// A LayerNorm over each row's `C` values (biased variance, as `torch.nn.LayerNorm`), then an
 /// activation: `act((x - mean) / sqrt(var + eps) * gamma + beta)`.
 #[derive(Debug, Clone, Copy)]
@@ -48,17 +38,6 @@ pub struct RowNorm<'a> {
     pub eps: f32,
     /// Applied after the affine step.
     pub act: Activation,
-}
-
-fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
-    if got != want {
-        return Err(Error::invalid(format!("{what} has {got} values, expected {want}")));
-    }
-    Ok(())
-}
-
-fn rows_times(what: &str, n_rows: usize, c: usize) -> Result<usize> {
-    n_rows.checked_mul(c).ok_or_else(|| Error::TooLarge(format!("{what}: {n_rows} x {c} overflows")))
 }
 
 pub(crate) fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
@@ -87,8 +66,8 @@ pub(crate) fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
 #[allow(clippy::too_many_arguments)]
 pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
               residual: Option<&[f32]>) -> Result<Vec<f32>> {
-    check_len("x", x.len(), rows_times("x", n_rows, c_in)?)?;
-    check_len("weight", weight.len(), rows_times("weight", c_in, c_out)?)?;
+    check_matrix_len("x", x.len(), n_rows, c_in)?;
+    check_matrix_len("weight", weight.len(), c_in, c_out)?;
     let n_out = rows_times("output", n_rows, c_out)?;
     if let Some(b) = bias {
         check_len("bias", b.len(), c_out)?;
@@ -119,7 +98,7 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
         if let Some(nm) = norm {
             let mut scratch = vec![0f32; c_out];
             let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
-            simd::norm_act_rows(isa, nm.act.code(), None, c_out, nm.gamma, nm.beta, nm.eps, res, block, &mut scratch);
+            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, block, &mut scratch);
         } else if let Some(r) = residual {
             block.iter_mut().zip(&r[r0 * c_out..(r0 + rows) * c_out]).for_each(|(o, &v)| *o += v);
         }
@@ -150,7 +129,7 @@ pub fn layer_norm(x: &[f32], n_rows: usize, c: usize, norm: &RowNorm<'_>, residu
     parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c, |b, block| {
         let (lo, hi) = (b * BLOCK_ROWS * c, b * BLOCK_ROWS * c + block.len());
         let res = residual.map(|r| &r[lo..hi]);
-        simd::norm_act_rows(isa, norm.act.code(), Some(&x[lo..hi]), c, norm.gamma, norm.beta, norm.eps, res, block, &mut []);
+        simd::norm_act_rows(isa, norm.act, Some(&x[lo..hi]), c, norm.gamma, norm.beta, norm.eps, res, block, &mut []);
     });
     Ok(out)
 }

@@ -53,3 +53,25 @@ impl Error {
         Error::InvalidArgument(msg.into())
     }
 }
+
+/// `rows * cols`, or [`Error::TooLarge`] naming `what` when it overflows.
+pub(crate) fn rows_times(what: &str, rows: usize, cols: usize) -> Result<usize> {
+    rows.checked_mul(cols).ok_or_else(|| Error::TooLarge(format!("{what}: {rows} x {cols} overflows")))
+}
+
+/// A buffer of `want` values: [`Error::InvalidArgument`] naming `what` otherwise.
+pub(crate) fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
+    if got != want {
+        return Err(Error::invalid(format!("{what} has {got} values, expected {want}")));
+    }
+    Ok(())
+}
+
+/// A row-major `rows x cols` buffer: as [`check_len`], with the shape in the message.
+pub(crate) fn check_matrix_len(what: &str, got: usize, rows: usize, cols: usize) -> Result<()> {
+    let want = rows_times(what, rows, cols)?;
+    if got != want {
+        return Err(Error::invalid(format!("{what} has {got} values, expected {rows} x {cols} = {want}")));
+    }
+    Ok(())
+}

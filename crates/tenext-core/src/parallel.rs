@@ -167,6 +167,13 @@ fn linger(pool: &rayon::ThreadPool) {
     });
 }
 
+/// `pool.install(f)`, then keep the workers lingering for the next call.
+fn install<R: Send>(pool: &rayon::ThreadPool, f: impl FnOnce() -> R + Send) -> R {
+    let out = pool.install(f);
+    linger(pool);
+    out
+}
+
 /// Runs `task(i)` for `i in 0..n_tasks` and returns the results in task order.
 pub(crate) fn map_tasks<U, F>(n_tasks: usize, task: F) -> Vec<U>
 where
@@ -174,11 +181,7 @@ where
     F: Fn(usize) -> U + Sync + Send,
 {
     match (n_tasks > 1).then(current_pool).flatten() {
-        Some(pool) => {
-            let out = pool.install(|| (0..n_tasks).into_par_iter().map(&task).collect());
-            linger(&pool);
-            out
-        }
+        Some(pool) => install(&pool, || (0..n_tasks).into_par_iter().map(&task).collect()),
         None => (0..n_tasks).map(task).collect(),
     }
 }
@@ -191,10 +194,7 @@ where
 {
     let chunk = chunk.max(1);
     match (out.len() > chunk).then(current_pool).flatten() {
-        Some(pool) => {
-            pool.install(|| out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)));
-            linger(&pool);
-        }
+        Some(pool) => install(&pool, || out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c))),
         None => out.chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)),
     }
 }
@@ -206,10 +206,7 @@ where
     F: Fn(usize, T) + Sync + Send,
 {
     match (tasks.len() > 1).then(current_pool).flatten() {
-        Some(pool) => {
-            pool.install(|| tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t)));
-            linger(&pool);
-        }
+        Some(pool) => install(&pool, || tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t))),
         None => tasks.into_iter().enumerate().for_each(|(i, t)| f(i, t)),
     }
 }
@@ -223,8 +220,7 @@ pub(crate) fn zeros(n: usize) -> Vec<f32> {
     match (n >= MIN_PARALLEL).then(current_pool).flatten() {
         Some(pool) => {
             let mut v = Vec::with_capacity(n);
-            pool.install(|| v.par_extend(rayon::iter::repeat_n(0f32, n)));
-            linger(&pool);
+            install(&pool, || v.par_extend(rayon::iter::repeat_n(0f32, n)));
             v
         }
         None => vec![0f32; n],

@@ -75,14 +75,10 @@ impl PyConvPlan {
             return Err(shape_mismatch("weight", &[w_k(&w), wi, co], &format!("(K, {ci}, C_out)")));
         }
         let act = crate::dense::activation(act)?;
-        let out = match (gamma, beta) {
-            (None, None) if act == tenext_core::Activation::Identity => core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?,
-            (Some(g), Some(b)) => {
-                let (ga, ba) = (extract_1d::<f32>(g, "gamma", "float32 (C_out,)")?, extract_1d::<f32>(b, "beta", "float32 (C_out,)")?);
-                let norm = tenext_core::RowNorm { gamma: slice(&ga, "gamma")?, beta: slice(&ba, "beta")?, eps, act };
-                core(py.detach(|| self.inner.forward_norm(fs, ws, ci, co, &norm)))?
-            }
-            _ => return Err(PyValueError::new_err("give both gamma and beta (an activation needs them), or neither")),
+        let arrays = crate::dense::norm_arrays(gamma, beta, act)?;
+        let out = match crate::dense::row_norm(&arrays, eps, act)? {
+            None => core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?,
+            Some(norm) => core(py.detach(|| self.inner.forward_norm(fs, ws, ci, co, &norm)))?,
         };
         vec_to_numpy_shaped(py, out, [self.inner.n_out(), co])
     }

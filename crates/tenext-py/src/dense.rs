@@ -21,6 +21,35 @@ fn vector<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArray1
     extract_1d::<f32>(obj, name, "float32 (C,)")
 }
 
+/// The optional LayerNorm arguments of a fused call: both `gamma` and `beta`, or neither (and then
+/// no activation). Returns the borrowed arrays; the caller builds the `RowNorm` from them.
+pub(crate) type NormArrays<'py> = Option<(PyReadonlyArray1<'py, f32>, PyReadonlyArray1<'py, f32>)>;
+
+pub(crate) fn norm_arrays<'py>(gamma: Option<&Bound<'py, PyAny>>, beta: Option<&Bound<'py, PyAny>>, act: Activation) -> PyResult<NormArrays<'py>> {
+    match (gamma, beta) {
+        (Some(g), Some(b)) => Ok(Some((vector(g, "gamma")?, vector(b, "beta")?))),
+        (None, None) if act == Activation::Identity => Ok(None),
+        (None, None) => Err(PyValueError::new_err("an activation needs the norm's gamma and beta (give both gamma and beta)")),
+        _ => Err(PyValueError::new_err("give both gamma and beta, or neither")),
+    }
+}
+
+/// The `RowNorm` over borrowed `norm_arrays`.
+pub(crate) fn row_norm<'a>(arrays: &'a NormArrays<'_>, eps: f32, act: Activation) -> PyResult<Option<RowNorm<'a>>> {
+    arrays.as_ref().map(|(g, b)| Ok(RowNorm { gamma: slice(g, "gamma")?, beta: slice(b, "beta")?, eps, act })).transpose()
+}
+
+/// An optional `(rows, cols)` float32 residual, checked against the output's shape.
+fn residual_matrix<'py>(obj: Option<&Bound<'py, PyAny>>, rows: usize, cols: usize) -> PyResult<Option<numpy::PyReadonlyArray2<'py, f32>>> {
+    let r = obj.map(|r| extract_2d::<f32>(r, "residual", "float32 (N, C)")).transpose()?;
+    if let Some(r) = &r {
+        if r.shape() != [rows, cols] {
+            return Err(PyValueError::new_err(format!("residual has shape {:?}, expected ({rows}, {cols})", r.shape())));
+        }
+    }
+    Ok(r)
+}
+
 /// `x @ weight (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are given, then `+ residual`.
 #[pyfunction]
 #[pyo3(signature = (x, weight, *, bias = None, gamma = None, beta = None, eps = 1e-5, act = "identity", residual = None))]
@@ -46,23 +75,9 @@ pub fn linear<'py>(
     }
     let ba = bias.map(|b| vector(b, "bias")).transpose()?;
     let bs = ba.as_ref().map(|b| slice(b, "bias")).transpose()?;
-    let (ga, be) = match (gamma, beta) {
-        (Some(g), Some(b)) => (Some(vector(g, "gamma")?), Some(vector(b, "beta")?)),
-        (None, None) => (None, None),
-        _ => return Err(PyValueError::new_err("give both gamma and beta, or neither")),
-    };
-    let gs = ga.as_ref().map(|g| slice(g, "gamma")).transpose()?;
-    let bes = be.as_ref().map(|b| slice(b, "beta")).transpose()?;
-    let norm = gs.zip(bes).map(|(gamma, beta)| RowNorm { gamma, beta, eps, act });
-    if norm.is_none() && act != Activation::Identity {
-        return Err(PyValueError::new_err("an activation needs the norm's gamma and beta"));
-    }
-    let ra = residual.map(|r| extract_2d::<f32>(r, "residual", "float32 (N, C_out)")).transpose()?;
-    if let Some(r) = &ra {
-        if r.shape() != [n, co] {
-            return Err(PyValueError::new_err(format!("residual has shape {:?}, expected ({n}, {co})", r.shape())));
-        }
-    }
+    let arrays = norm_arrays(gamma, beta, act)?;
+    let norm = row_norm(&arrays, eps, act)?;
+    let ra = residual_matrix(residual, n, co)?;
     let rs = ra.as_ref().map(|r| matrix(r, "residual").map(|m| m.0)).transpose()?;
     let out = core(py.detach(|| tenext_core::linear(xs, n, ci, ws, co, bs, norm.as_ref(), rs)))?;
     vec_to_numpy_shaped(py, out, [n, co])
@@ -85,12 +100,7 @@ pub fn layer_norm<'py>(
     let (xs, [n, c]) = matrix(&xa, "x")?;
     let (ga, ba) = (vector(gamma, "gamma")?, vector(beta, "beta")?);
     let norm = RowNorm { gamma: slice(&ga, "gamma")?, beta: slice(&ba, "beta")?, eps, act };
-    let ra = residual.map(|r| extract_2d::<f32>(r, "residual", "float32 (N, C)")).transpose()?;
-    if let Some(r) = &ra {
-        if r.shape() != [n, c] {
-            return Err(PyValueError::new_err(format!("residual has shape {:?}, expected ({n}, {c})", r.shape())));
-        }
-    }
+    let ra = residual_matrix(residual, n, c)?;
     let rs = ra.as_ref().map(|r| matrix(r, "residual").map(|m| m.0)).transpose()?;
     let out = core(py.detach(|| tenext_core::layer_norm(xs, n, c, &norm, rs)))?;
     vec_to_numpy_shaped(py, out, [n, c])

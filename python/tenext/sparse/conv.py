@@ -121,12 +121,14 @@ class MapTensors:
         builds if needed (the larger map's own convolution uses it too).
         """
         if self._plan is None or self._plan.n_in != n_in:
-            parent = self._sub_of[0].plan(n_in) if self._sub_of is not None else None
-            ptr = np.asarray(self.offset_ptr, dtype=np.int64)
-            with timed_map_build():
-                if parent is not None and self._sub_of is not None:
-                    self._plan = parent.sub_kernel(self._sub_of[1])
-                else:
+            if self._sub_of is not None:
+                big, rows = self._sub_of
+                parent = big.plan(n_in)  # times itself: the timer does not nest
+                with timed_map_build():
+                    self._plan = parent.sub_kernel(rows)
+            else:
+                ptr = np.asarray(self.offset_ptr, dtype=np.int64)
+                with timed_map_build():
                     self._plan = _ops.conv_plan(self.pairs_in, self.pairs_out, ptr, n_in, self.n_out)
         return self._plan
 

@@ -13,6 +13,7 @@ mod kernels;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+use crate::dense::Activation;
 use std::sync::OnceLock;
 
 /// An instruction set the kernels are compiled for.
@@ -126,25 +127,17 @@ pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize,
     kernels::outer_acc::<false>(x, cin, g, cout, src, dst, acc)
 }
 
-/// Activation of [`norm_act_rows`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Act {
-    Identity,
-    Relu,
-    Gelu,
-}
-
 /// Row-wise LayerNorm, activation and residual add (see `kernels::norm_act_rows`): rows from `inp`,
 /// or from `out` in place when `inp` is `None` (`scratch` holds one row).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn norm_act_rows(isa: Isa, act: Act, inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
+pub(crate) fn norm_act_rows(isa: Isa, act: Activation, inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
                             residual: Option<&[f32]>, out: &mut [f32], scratch: &mut [f32]) {
     macro_rules! run {
         ($m:ident :: $f:ident) => {
             match act {
-                Act::Identity => $m::$f::<{ kernels::ACT_IDENTITY }>(inp, c, gamma, beta, eps, residual, out, scratch),
-                Act::Relu => $m::$f::<{ kernels::ACT_RELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
-                Act::Gelu => $m::$f::<{ kernels::ACT_GELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Activation::Identity => $m::$f::<{ kernels::ACT_IDENTITY }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Activation::Relu => $m::$f::<{ kernels::ACT_RELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Activation::Gelu => $m::$f::<{ kernels::ACT_GELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
             }
         };
     }
@@ -184,7 +177,7 @@ mod tests {
             let gamma = rand_vec(&mut rng, c);
             let beta = rand_vec(&mut rng, c);
             let res = rand_vec(&mut rng, n * c);
-            for act in [Act::Identity, Act::Relu, Act::Gelu] {
+            for act in [Activation::Identity, Activation::Relu, Activation::Gelu] {
                 for residual in [None, Some(&res[..])] {
                     let mut scratch = vec![0f32; c];
                     let mut expect = vec![0f32; n * c];
@@ -204,9 +197,9 @@ mod tests {
                         for t in 0..c {
                             let y = (row[t] - mean) / (var + 1e-5).sqrt() * gamma[t] as f64 + beta[t] as f64;
                             let y = match act {
-                                Act::Identity => y,
-                                Act::Relu => y.max(0.0),
-                                Act::Gelu => 0.5 * y * (1.0 + erf64(y / std::f64::consts::SQRT_2)),
+                                Activation::Identity => y,
+                                Activation::Relu => y.max(0.0),
+                                Activation::Gelu => 0.5 * y * (1.0 + erf64(y / std::f64::consts::SQRT_2)),
                             } + residual.map_or(0.0, |v| v[r * c + t] as f64);
                             let got = expect[r * c + t] as f64;
                             assert!((got - y).abs() <= 2e-6 * (1.0 + y.abs()), "{act:?} c {c}: {got} vs {y}");
