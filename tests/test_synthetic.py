@@ -91,3 +91,23 @@ def test_footprint_points_match_what_the_rays_hit() -> None:
     assert np.percentile(d, 99) <= 1.5 * CELL  # fill spacing plus range noise
     disc_area = sum(np.pi * r * r for _, _, r in scene.obstacle_footprints())
     assert fp.shape[0] * CELL * CELL < 0.8 * disc_area
+
+
+def test_near_hazard_scenes_put_obstacles_and_terrain_beside_the_sensor() -> None:
+    """``clear_radius`` and ``terrain_clear`` bound how close to the origin hazards are drawn, and no closer."""
+    from tenext.data.synthetic import SceneParams
+
+    def centre_distances(scene: Scene) -> np.ndarray:
+        o = scene.objects
+        xy = [(c[0], c[1]) for c in o.cylinders] + [(c[0][0], c[0][1]) for c in o.ellipsoids if c[2] != 21]
+        xy += [(b[0][0], b[0][1]) for b in o.boxes]
+        return np.hypot(*np.asarray(xy).T)
+
+    near = SceneParams(clear_radius=0.6, terrain_clear=(2.0, 1.0, 1.0))
+    default_d = np.concatenate([centre_distances(Scene(s)) for s in range(6)])
+    near_d = np.concatenate([centre_distances(Scene(s, near)) for s in range(6)])
+    assert default_d.min() >= 3.0 - 1e-9 and near_d.min() >= 0.6 - 1e-9
+    assert near_d.min() < 2.0  # and they do come closer
+    hazard_near = [~np.isin(Scene(s, near).surface[390:411, 390:411], list(TRAVERSABLE)) for s in range(6)]
+    hazard_default = [~np.isin(Scene(s).surface[390:411, 390:411], list(TRAVERSABLE)) for s in range(6)]
+    assert sum(h.mean() for h in hazard_near) > sum(h.mean() for h in hazard_default)  # terrain hazards within 1 m

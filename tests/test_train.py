@@ -48,6 +48,32 @@ def test_config_is_strict_and_overridable(tmp_path: Path) -> None:
     assert load_config(saved) == cfg
 
 
+def test_synthetic_scene_overrides_are_checked() -> None:
+    from tenext.data.synthetic import SceneParams
+    from tenext.training.config import scene_params
+
+    cfg = load_config(None, ["data.synthetic_train=1", "data.synthetic_scene={clear_radius: 0.6, terrain_clear: [2, 1, 1]}"])
+    assert scene_params(cfg.data.synthetic_scene) == SceneParams(clear_radius=0.6, terrain_clear=(2.0, 1.0, 1.0))
+    with pytest.raises(ConfigError, match="synthetic_scene: unknown key 'clear'"):
+        load_config(None, ["data.synthetic_train=1", "data.synthetic_scene={clear: 1}"])
+    with pytest.raises(ConfigError, match="terrain_clear needs 3 values, got 2"):
+        load_config(None, ["data.synthetic_train=1", "data.synthetic_scene={terrain_clear: [1, 2]}"])
+    with pytest.raises(ConfigError, match="n_logs must be a number >= 0"):
+        load_config(None, ["data.synthetic_train=1", "data.synthetic_scene={n_logs: many}"])
+
+
+def test_synthetic_scene_overrides_key_their_own_cache(tmp_path: Path) -> None:
+    from tenext.training.loop import _synthetic_records
+
+    base = ["data.synthetic_train=1", f"data.synthetic_dir={tmp_path}", "data.synthetic_columns=64"]
+    plain = _synthetic_records(load_config(None, base), "train", lambda _msg: None)
+    near = _synthetic_records(load_config(None, [*base, "data.synthetic_scene={clear_radius: 0.5}"]), "train",
+                              lambda _msg: None)
+    assert plain[0].bin_path.parent != near[0].bin_path.parent  # another folder: cached scans never mix
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v2-c64", near[0].bin_path.parent.parent.name]
+    assert near[0].bin_path.parent.parent.name.startswith("v2-c64-s")
+
+
 def test_schedule_is_cosine_with_restarts_and_warmup() -> None:
     p = torch.nn.Parameter(torch.zeros(1))
     opt = torch.optim.AdamW([p], lr=1.0)

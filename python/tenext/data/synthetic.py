@@ -64,6 +64,11 @@ class SceneParams:
     n_poles: int = 8
     clear_radius: float = 3.0
     """No obstacles within this distance of the origin (where the sensor starts)."""
+    terrain_clear: tuple[float, float, float] = (8.0, 5.0, 4.0)
+    """No hill centre, ditch, or pond / puddle centre within these distances of the origin.
+
+    Smaller values (with a small ``clear_radius``) give the scans a robot takes as it drives among
+    hazards, which a sensor that starts in the open never sees up close."""
 
 
 @dataclass(frozen=True)
@@ -130,7 +135,7 @@ class Scene:
             h += rng.uniform(0.1, 0.35) * np.sin(k[0] * gx + rng.uniform(0, 6.3)) * np.cos(k[1] * gy + rng.uniform(0, 6.3))
         hazard = np.zeros(gx.shape, dtype=np.uint8)
         for _ in range(rng.poisson(p.n_hills)):  # hills: gentle or steep flanks
-            cx, cy = self._away_from_origin(rng, 8.0)
+            cx, cy = self._away_from_origin(rng, p.terrain_clear[0])
             height, width = rng.uniform(1.0, 4.0), rng.uniform(2.0, 7.0)
             h += height * np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2 * width**2))
         # steps: terrace edges along random lines, some passable (<= 0.25 m), some not
@@ -153,7 +158,7 @@ class Scene:
         # ditches: trenches along random segments
         ditch = np.zeros(gx.shape, dtype=bool)
         for _ in range(rng.poisson(p.n_ditches)):
-            x0, y0 = self._away_from_origin(rng, 5.0)
+            x0, y0 = self._away_from_origin(rng, p.terrain_clear[1])
             a = rng.uniform(0, np.pi)
             length, width, depth = rng.uniform(8, 25), rng.uniform(0.8, 2.2), rng.uniform(0.4, 1.0)
             u = (gx - x0) * np.cos(a) + (gy - y0) * np.sin(a)
@@ -174,7 +179,7 @@ class Scene:
         water = np.zeros(gx.shape, dtype=bool)
         for count, cls, rmin, rmax in ((p.n_ponds, 10, 2.5, 6.0), (p.n_puddles, 5, 0.4, 1.2)):
             for _ in range(rng.poisson(count)):
-                cx, cy = self._away_from_origin(rng, 4.0)
+                cx, cy = self._away_from_origin(rng, p.terrain_clear[2])
                 r = rng.uniform(rmin, rmax)
                 inside = (gx - cx) ** 2 + (gy - cy) ** 2 < r**2
                 level = float(np.median(h[inside])) if inside.any() else 0.0

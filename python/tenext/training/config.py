@@ -18,7 +18,7 @@ import yaml
 from tenext._yaml import read_yaml_mapping
 
 __all__ = ["ConfigError", "DataConfig", "ModelConfig", "OptimConfig", "TrainConfig", "apply_overrides", "config_to_yaml",
-           "load_config"]
+           "load_config", "scene_params"]
 
 
 class ConfigError(ValueError):
@@ -41,6 +41,11 @@ class DataConfig:
     synthetic_dir: str = ""
     """Cache of simulated scans (default: ``<out_dir>/synthetic``)."""
     synthetic_columns: int = 1024
+    synthetic_scene: dict[str, Any] = field(default_factory=dict)
+    """`tenext.data.synthetic.SceneParams` overrides for the simulated scans (empty: the defaults).
+
+    ``{clear_radius: 0.6, terrain_clear: [3, 1, 1]}`` puts hazards right beside the sensor, as in the
+    scans a robot takes while it drives among them (``configs/sim_nav.yaml``)."""
     label_map: str = ""
     """A shipped label map name or a YAML path; empty = per dataset (semantickitti / rellis / synthetic)."""
     voxel_size: float = 0.2
@@ -205,3 +210,38 @@ def _validate(cfg: TrainConfig, where: str) -> None:
     for ok, msg in checks:
         if not ok:
             raise ConfigError(f"{where}: {msg}")
+    _validate_scene(d.synthetic_scene, where)
+
+
+def _validate_scene(scene: dict[str, Any], where: str) -> None:
+    """``data.synthetic_scene`` names only `SceneParams` fields, with values it accepts."""
+    from dataclasses import fields
+
+    from tenext.data.synthetic import SceneParams
+
+    known = {f.name for f in fields(SceneParams)}
+    unknown = sorted(set(scene) - known)
+    if unknown:
+        raise ConfigError(f"{where}: data.synthetic_scene: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    try:
+        scene_params(scene)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: data.synthetic_scene: {e}") from None
+
+
+def scene_params(scene: dict[str, Any]) -> Any:
+    """The `SceneParams` of a ``data.synthetic_scene`` mapping (lists become tuples; numbers are checked)."""
+    from tenext.data.synthetic import SceneParams
+
+    values = {}
+    for key, value in scene.items():
+        if isinstance(value, list):
+            value = tuple(float(v) for v in value)
+            if len(value) != len(getattr(SceneParams, key)):
+                raise ValueError(f"{key} needs {len(getattr(SceneParams, key))} values, got {len(value)}")
+            if any(not v >= 0 for v in value):
+                raise ValueError(f"{key} must be >= 0")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+            raise ValueError(f"{key} must be a number >= 0, got {value!r}")
+        values[key] = value
+    return SceneParams(**values)

@@ -11,6 +11,7 @@ rank 0 writes.
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 import os
 import sys
@@ -22,13 +23,14 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+import yaml
 
 import tenext
 from tenext.data import Augment, LidarScans, Scan, collate, crop_scan, find_scans
 from tenext.data.synthetic import GENERATOR_VERSION, Sensor, write_scan
 from tenext.models import create_model
 from tenext.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tenext.training.config import TrainConfig, config_to_yaml
+from tenext.training.config import TrainConfig, config_to_yaml, scene_params
 from tenext.training.metrics import ScoreHistogram
 from tenext.training.schedule import WarmRestarts
 
@@ -120,13 +122,19 @@ def _synthetic_records(cfg: TrainConfig, which: str, log: Any) -> list:
         return []
     first = d.synthetic_seed + (0 if which == "train" else d.synthetic_train)
     # Keyed by generator version and sensor columns: the same seed gives other scans under either.
-    folder = Path(d.synthetic_dir or Path(cfg.out_dir) / "synthetic") / f"v{GENERATOR_VERSION}-c{d.synthetic_columns}" / which
+    # Keyed also by the scene overrides (a digest of their YAML), which change every scan.
+    key = f"v{GENERATOR_VERSION}-c{d.synthetic_columns}"
+    if d.synthetic_scene:
+        digest = hashlib.sha1(yaml.safe_dump(dict(sorted(d.synthetic_scene.items()))).encode()).hexdigest()[:10]
+        key += f"-s{digest}"
+    folder = Path(d.synthetic_dir or Path(cfg.out_dir) / "synthetic") / key / which
     sensor = Sensor(columns=d.synthetic_columns)
+    params = scene_params(d.synthetic_scene) if d.synthetic_scene else None
     paths = []
     for k, seed in enumerate(range(first, first + count)):
         path = folder / f"{seed:06d}.bin"
         if not (path.exists() and path.with_suffix(".label").exists()):
-            write_scan(folder, seed, sensor)
+            write_scan(folder, seed, sensor, params)
             log(f"simulated {which} scan {k + 1}/{count} (seed {seed}) -> {path}")
         paths.append(path)
     return find_scans(paths)
