@@ -21,6 +21,11 @@ little of some hazards:
   path (with ``r + margin``) and the predicted trajectory are checked again.
 - A goal closer than that to an obstacle is replaced by a stand-in within 0.2 m of it; the scene's
   edge bounds the planner; the sensor's blind zone is assumed ground only at the start.
+- The dark strip just past a crest whose far side falls away (a ditch's near wall, a terrace edge
+  seen from above, a steep far flank) is a hazard until a closer look shows ground there
+  (`tenext.nav.shadows`); a closer look also overrules obstacle points a farther one left.
+- A goal the map puts in collision is looked at again from the nearest clear ground within 6 m
+  before the loop gives up on it.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
@@ -40,6 +45,7 @@ import numpy as np
 from tenext import _core
 from tenext.nav.controller import ControllerParams, Pose, control, lookahead_target, unicycle_step
 from tenext.nav.returns import low_return_hazards
+from tenext.nav.shadows import shadow_hazards
 from tenext.nav.world import TraversabilityMap, to_world
 
 __all__ = ["LoopParams", "TaskResult", "ground_truth_obstacles", "run_task"]
@@ -61,7 +67,9 @@ class LoopParams:
     tried per re-plan (other seeds, margins, no shortcutting) before giving up. ``low_returns``: treat
     patches of lost rays as hazards (`tenext.nav.returns`). ``hazard_cells``: fill gaps between sparse
     non-traversable points (`TraversabilityMap.hazard_cell`; 0, the default, switches it off: on 20
-    bench tasks it changed nothing once water was handled).
+    bench tasks it changed nothing once water was handled). ``revise_cell``: a closer look drops
+    obstacle points a farther one left (`TraversabilityMap.revise_cell`; 0 switches it off).
+    ``shadows``: the dark strip just past a crest that falls away is a hazard (`tenext.nav.shadows`).
     """
 
     robot_radius: float = 0.3
@@ -82,6 +90,8 @@ class LoopParams:
     plan_attempts: int = 6
     low_returns: bool = True
     hazard_cells: float = 0.0
+    revise_cell: float = 0.2
+    shadows: bool = True
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -259,6 +269,9 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
     here = np.array([state.x, state.y])
     known = _known_goal(world, goal)
     target = _substitute_goal(world, known, p)
+    closer = _approach_point(world, target, here, p)
+    if closer is not None:
+        target = closer
     bounds = _bounds(world, bounds, here, target)
     wide = p.margin + p.extra_margin
     variants = [(wide, p.shortcut), (wide, p.shortcut), (p.margin, p.shortcut), (p.margin, False), (p.margin, p.shortcut),
@@ -273,7 +286,7 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
         secs += time.perf_counter() - t0
         nodes += int(result["nodes_expanded"])
         last = result
-        partial = not result["success"] or bool(np.any(known != goal))
+        partial = not result["success"] or bool(np.any(known != goal)) or closer is not None
         if result["success"]:
             path = np.asarray(result["path"], dtype=np.float64)
         else:
@@ -310,7 +323,8 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     p = params or LoopParams()
     sensor = sensor or Sensor(max_range=30.0)
     to_binary = labels_to_binary or load_label_map("synthetic").binarize
-    world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells)
+    world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells,
+                              revise_cell=p.revise_cell)
     truth_xy: list[np.ndarray] = [np.zeros((0, 2))]
     truth_cls: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     goal_xy = np.asarray(goal, dtype=np.float64)
@@ -330,6 +344,10 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
             prob = np.concatenate([prob, np.zeros(low.lost_points.shape[0])])
         else:
             pw_all = pw
+        if p.shadows:
+            dark = shadow_hazards(pts, sensor)
+            pw_all = np.vstack([pw_all, to_world(dark, (pose.x, pose.y, pose.psi), z0)])
+            prob = np.concatenate([prob, np.zeros(dark.shape[0])])
         world.add_scan(pw_all, prob, (pose.x, pose.y))
         if first:
             world.add_blind_zone((pose.x, pose.y))
@@ -407,6 +425,30 @@ def _known_goal(world: TraversabilityMap, goal: np.ndarray) -> np.ndarray:
         return goal
     xy = world.traversable_xyz[:, :2]
     return xy[int(np.argmin(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])))].astype(np.float64)
+
+
+def _approach_point(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: LoopParams, reach: float = 6.0,
+                    min_move: float = 1.0) -> np.ndarray | None:
+    """Where to look again from at a goal the map puts in collision, or None (the goal is clear, or already looked at).
+
+    An obstacle point within ``r`` of the goal may be a far misclassification that a closer look
+    overrules (`TraversabilityMap.revise_cell`), so the robot drives to the known ground within
+    ``reach`` of the goal nearest to it with the wide margin's clearance, and re-senses there. None
+    when the robot stands within ``min_move`` of that place already: it has looked, and the goal stays
+    blocked.
+    """
+    tree = world.obstacle_tree()
+    if len(tree) == 0 or tree.nearest_distance(goal.reshape(1, 2))[0] >= p.robot_radius:
+        return None
+    xy = world.traversable_xyz[:, :2]
+    near = np.ascontiguousarray(xy[np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]) <= reach])
+    if near.shape[0] == 0:
+        return None
+    near = near[tree.nearest_distance(near) >= p.robot_radius + p.margin + p.extra_margin]
+    if near.shape[0] == 0:
+        return None
+    best = near[int(np.argmin(np.hypot(near[:, 0] - goal[0], near[:, 1] - goal[1])))].astype(np.float64)
+    return None if math.hypot(*(best - here)) < min_move else best
 
 
 def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, min_gain: float = 1.0) -> np.ndarray | None:

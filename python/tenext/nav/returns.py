@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LowReturn", "low_return_hazards"]
+__all__ = ["LowReturn", "low_return_hazards", "ray_index"]
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class LowReturn:
     lost_points: np.ndarray
 
 
-def _ray_index(points: np.ndarray, sensor: Any) -> tuple[np.ndarray, np.ndarray]:
+def ray_index(points: np.ndarray, sensor: Any) -> tuple[np.ndarray, np.ndarray]:
     """(beam, column) of every sensor-frame point, from its elevation and azimuth."""
     x, y, z = (points[:, k].astype(np.float64) for k in range(3))
     el = np.degrees(np.arctan2(z, np.hypot(x, y)))
@@ -81,7 +81,7 @@ def low_return_hazards(points: np.ndarray, sensor: Any, *, lost_share: float = 0
     beams, cols = int(sensor.beams), int(sensor.columns)
     if n == 0:
         return LowReturn(np.zeros(0, dtype=bool), np.zeros((0, 3)))
-    beam, col = _ray_index(pts, sensor)
+    beam, col = ray_index(pts, sensor)
     inside = (beam >= 0) & (beam < beams)
     rng = np.full((beams, cols), np.nan)
     rng[beam[inside], col[inside]] = np.linalg.norm(pts[inside, :3].astype(np.float64), axis=1)

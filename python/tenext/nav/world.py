@@ -5,8 +5,10 @@ above the local ground); support comes from the traversable points. Scans taken 
 are merged in the world frame, so space the robot has seen stays known after it drives on.
 Unknown space (no support) is never free. With ``hazard_cell`` the planner also avoids the cells
 nearer to a non-traversable point than to any traversable one (within the support radius), so it
-cannot slip between the sparse returns of a hazard seen from afar. Uses only numpy and the Rust
-core: no torch.
+cannot slip between the sparse returns of a hazard seen from afar. With ``revise_cell`` a closer
+look overrules a farther one: obstacle points in a cell that a later scan sees from nearer, and finds
+traversable only, are dropped (the classifier is more often wrong far away, and a map that never
+forgets a far misclassified point can wall off a goal). Uses only numpy and the Rust core: no torch.
 """
 
 from __future__ import annotations
@@ -39,12 +41,20 @@ class TraversabilityMap:
             it (overhanging canopy, say) are not obstacles. None: every non-traversable point is one.
         hazard_cell: grid cell (metres) of `hazard_points`, which close the gaps between sparse
             non-traversable returns; 0 (the default): the obstacles are the points alone.
+        revise_cell: grid cell (metres) in which a closer look overrules a farther one (see
+            `add_scan`); 0 (the default): obstacle points are never dropped.
+        revise_ratio: a look is closer when its nearest traversable return in the cell was sensed
+            at most this fraction of the range the obstacle point was sensed at.
     """
 
     threshold: float = 0.5
     height_band: tuple[float, float] | None = None
     hazard_cell: float = 0.0
+    revise_cell: float = 0.0
+    revise_ratio: float = 0.7
     obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    obstacle_range: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The range (metres, in xy) each obstacle point was sensed at; 0 for points added by hand."""
     traversable_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sensor_xy: tuple[float, float] = (0.0, 0.0)
     _tree: object | None = field(default=None, repr=False)
@@ -52,23 +62,58 @@ class TraversabilityMap:
     _planning: np.ndarray | None = field(default=None, repr=False)
 
     def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float]) -> None:
-        """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``."""
+        """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``.
+
+        With ``revise_cell`` on, earlier obstacle points are dropped first where this scan overrules
+        them (`_overruled`).
+        """
         p = np.asarray(points_world, dtype=np.float64)[:, :3]
         prob = np.asarray(probabilities)
         ok = np.isfinite(prob) & np.isfinite(p).all(axis=1)
         trav = ok & (prob >= self.threshold)
+        rng = np.hypot(p[:, 0] - float(sensor_xy[0]), p[:, 1] - float(sensor_xy[1]))
+        if self.revise_cell > 0 and self.obstacles_xy.shape[0]:
+            keep = ~self._overruled(p[trav, :2], rng[trav], p[ok & ~trav, :2])
+            self.obstacles_xy, self.obstacle_range = self.obstacles_xy[keep], self.obstacle_range[keep]
         self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
         self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
         self._support = self._planning = None
-        obstacles = p[ok & ~trav]
+        obstacles, obstacle_range = p[ok & ~trav], rng[ok & ~trav]
         if self.height_band is not None and obstacles.shape[0]:
             ground = self.support().query(np.ascontiguousarray(obstacles[:, :2]))
             height = obstacles[:, 2] - ground
             lo, hi = self.height_band
             keep = np.isnan(height) | ((height >= lo) & (height <= hi))  # no ground known: stay an obstacle
-            obstacles = obstacles[keep]
+            obstacles, obstacle_range = obstacles[keep], obstacle_range[keep]
         self.obstacles_xy = np.vstack([self.obstacles_xy, obstacles[:, :2]])
+        self.obstacle_range = np.concatenate([self.obstacle_range, obstacle_range])
         self._tree = self._planning = None
+
+    def _cells(self, xy: np.ndarray) -> np.ndarray:
+        """One int64 key per ``revise_cell`` grid cell of each xy point."""
+        ij = np.floor(xy / self.revise_cell).astype(np.int64)
+        return (ij[:, 0] << 32) + (ij[:, 1] & 0xFFFFFFFF)
+
+    def _overruled(self, trav_xy: np.ndarray, trav_range: np.ndarray, new_obstacles_xy: np.ndarray) -> np.ndarray:
+        """Which stored obstacle points a new scan overrules.
+
+        A point is overruled when its cell holds a traversable return of the new scan sensed at most
+        ``revise_ratio`` times the point's own range, and no new non-traversable return. Occluded
+        cells get no new returns and so keep their obstacles; points added by hand (range 0) stay.
+        """
+        if trav_xy.shape[0] == 0:
+            return np.zeros(self.obstacles_xy.shape[0], dtype=bool)
+        keys = self._cells(trav_xy)
+        order = np.argsort(keys, kind="stable")
+        keys, ranges = keys[order], trav_range[order]
+        cells, first = np.unique(keys, return_index=True)
+        nearest = np.minimum.reduceat(ranges, first)
+        old = self._cells(self.obstacles_xy)
+        at = np.clip(np.searchsorted(cells, old), 0, cells.shape[0] - 1)
+        seen_closer = (cells[at] == old) & (nearest[at] <= self.revise_ratio * self.obstacle_range)
+        if new_obstacles_xy.shape[0]:
+            seen_closer &= ~np.isin(old, self._cells(new_obstacles_xy))
+        return seen_closer
 
     def add_blind_zone(self, xy: tuple[float, float], *, spacing: float = 0.25, max_radius: float = 6.0) -> float:
         """Mark the sensor's blind zone around the robot at ``xy`` as supported ground; return its radius.
@@ -94,7 +139,9 @@ class TraversabilityMap:
 
     def add_obstacle_points(self, xy: np.ndarray) -> None:
         """Add known obstacle points (e.g. from another sensor) in xy."""
-        self.obstacles_xy = np.vstack([self.obstacles_xy, np.asarray(xy, dtype=np.float64).reshape(-1, 2)])
+        added = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        self.obstacles_xy = np.vstack([self.obstacles_xy, added])
+        self.obstacle_range = np.concatenate([self.obstacle_range, np.zeros(added.shape[0])])
         self._tree = self._planning = None
 
     def hazard_points(self) -> np.ndarray:

@@ -1,0 +1,53 @@
+"""Dark strips past a crest that falls away are hazards; level ground, gentle descents and low steps are not."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tenext.data.synthetic import Sensor
+from tenext.nav.shadows import shadow_hazards
+
+SENSOR = Sensor(beams=64, columns=256)
+EDGE_X = 8.0
+
+
+def _terrain_scan(drop: float, slope_deg: float = 0.0) -> np.ndarray:
+    """Sensor-frame returns over level ground that, for x >= EDGE_X, lies ``drop`` lower and descends at ``slope_deg``."""
+    h = SENSOR.height
+    el = np.radians(np.linspace(SENSOR.fov_up, SENSOR.fov_down, SENSOR.beams))
+    az = np.linspace(-math.pi, math.pi, SENSOR.columns, endpoint=False)
+    e, a = (v.ravel() for v in np.meshgrid(el, az, indexing="ij"))
+    down = e < 0
+    e, a = e[down], a[down]
+    dx, dy, dz = np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)
+    t = -h / dz
+    s = math.tan(math.radians(slope_deg))
+    past = t * dx >= EDGE_X  # rays that pass over the edge land on the lower ground
+    t_low = (-(h + drop) + s * EDGE_X) / (dz + s * dx)
+    t = np.where(past, t_low, t)
+    ok = (t > 0) & (t < 60.0)  # a ray shallower than the descent never lands
+    return np.column_stack([t * dx, t * dy, t * dz])[ok].astype(np.float32)
+
+
+def test_the_strip_past_a_drop_off_is_flagged_and_nothing_else() -> None:
+    dark = shadow_hazards(_terrain_scan(drop=0.6), SENSOR)
+    assert dark.shape[0] > 20
+    # from the last return before the edge (within a ring spacing of it) to the strip's end past it
+    assert np.all(dark[:, 0] > EDGE_X - 1.2) and np.all(dark[:, 0] < EDGE_X + 0.6 + 1e-9)
+    ahead = dark[np.abs(dark[:, 1]) < 1.0]
+    assert ahead[:, 0].min() < EDGE_X + 0.1 and ahead[:, 0].max() > EDGE_X + 0.3  # the strip right past the edge
+
+
+@pytest.mark.parametrize(("drop", "slope"), [(0.0, 0.0), (0.15, 0.0), (0.0, 5.0)])
+def test_level_ground_gentle_descents_and_low_steps_are_not_flagged_near_the_robot(drop: float, slope: float) -> None:
+    """Far out (past 12 m) a 5-degree descent stretches the rings too; the robot looks again on its way."""
+    dark = shadow_hazards(_terrain_scan(drop, slope), SENSOR)
+    assert not np.any(np.hypot(dark[:, 0], dark[:, 1]) < 12.0)
+    if slope == 0.0:
+        assert dark.shape[0] == 0
+
+
+def test_empty_scan_gives_no_hazards() -> None:
+    assert shadow_hazards(np.zeros((0, 4), dtype=np.float32), SENSOR).shape == (0, 3)
