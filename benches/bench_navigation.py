@@ -14,7 +14,7 @@ Reports success among reachable goals, collisions (trajectory closer than r to a
 obstacle), re-plans, and driven length over the grid-search length. Targets: >= 95% of reachable
 goals reached, zero collisions.
 
-    python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric]
+    python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric] [--workers 2]
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ import argparse
 import math
 import statistics
 import time
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from tenext import _core
@@ -98,34 +100,35 @@ def sample_task(rng: np.random.Generator, scene: Scene, free: np.ndarray, axis: 
     return None
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--only", type=int, nargs="+", metavar="K",
-                    help="run only these task numbers (the same tasks as in the full run: every task is still drawn)")
-    ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
-    ap.add_argument("--threshold", type=float, default=None,
-                    help="probability below which a point is an obstacle (default: the checkpoint's)")
-    ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
-                    help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
-    args = ap.parse_args(argv)
+_CLASSIFY: Any = None
+_THRESHOLD = 0.5
+
+
+def _init_worker(model: str, threshold: float | None, threads: int, weights: str | None = None) -> None:
+    """Load the classifier once per process (workers are spawned: no torch state crosses a fork)."""
+    global _CLASSIFY, _THRESHOLD
+    import tenext
+    import torch
     from tenext.infer import predict
     from tenext.models import GeometricBaseline, load_default
+    from tenext.models.pretrained import load_model
 
-    if args.model == "geometric":
+    tenext.tune_allocator()
+    torch.set_num_threads(threads)
+    tenext.set_num_threads(threads)
+    if model == "geometric":
         g = GeometricBaseline()
-        classify, threshold = (lambda pts: predict(pts, g)), 0.5
+        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, g)), 0.5
     else:
-        model = load_default("sim" if args.model == "tenext-sim" else None)
-        classify, threshold = (lambda pts: predict(pts, model)), float(model.threshold)
-    if args.threshold is not None:
-        threshold = args.threshold
+        net = load_model(weights) if weights else load_default("sim" if model == "tenext-sim" else None)
+        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, net)), float(net.threshold)
+    if threshold is not None:
+        _THRESHOLD = threshold
+
+
+def _tasks(args: argparse.Namespace) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, float]]:
+    """(task number, scene seed, start, goal, yaw), drawn in order from ``--seed`` whatever ``--only`` keeps."""
     rng = np.random.default_rng(args.seed)
-    rows = []
-    print(f"# closed loop, model {args.model} (threshold {threshold:.3f}), robot radius {R} m, re-sense every 2 m, sensor range 30 m")
-    print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
-          f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
     for k in range(args.tasks):
         scene_seed = int(rng.integers(0, 10_000))
         scene = Scene(scene_seed)
@@ -137,24 +140,77 @@ def main(argv: list[str] | None = None) -> int:
         yaw = float(rng.uniform(-np.pi, np.pi))
         if args.only is not None and k not in args.only:
             continue
-        grid_len = grid_path_length(free, axis, start, goal)
-        reachable = math.isfinite(grid_len)
-        t0 = time.perf_counter()
-        res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
-                       LoopParams(threshold=threshold, seed=k, height_band=tuple(args.height_band)), sensor=Sensor(max_range=30.0),
-                       drop_obstacle=k % 5 == 0)
-        secs = time.perf_counter() - t0
-        traj = np.asarray(res.trajectory)[:, :2]
-        driven = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) if len(traj) > 1 else 0.0
-        collided = res.min_clearance_m < R
-        hit = CLASSES.get(res.collision_class, str(res.collision_class)) if collided else None
-        if collided and res.dropped_obstacle is not None and res.collision_class == 23:
-            hit = "rock (dropped or not)"
-        rows.append((reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit))
-        ratio = f"{driven / grid_len:6.2f}" if reachable and res.success else "     -"
-        print(f"{k:>4} {scene_seed:>5} {reachable!s:>5} {res.success!s:>3} {collided!s:>4} {res.replans:>7} {driven:>7.1f} "
-              f"{grid_len:>6.1f} {ratio} {res.min_clearance_m:>6.2f} {secs:>6.1f}  {res.reason[:60]}"
-              f"{f' ({hit})' if hit else ''}", flush=True)
+        yield k, scene_seed, start, goal, yaw
+
+
+def _run_one(job: tuple[tuple[int, int, np.ndarray, np.ndarray, float], tuple[float, float], float]) -> tuple[tuple, str]:
+    """One closed-loop task: (summary row, printed line)."""
+    (k, scene_seed, start, goal, yaw), band, revise = job
+    scene = Scene(scene_seed)
+    free, axis = free_grid(scene, R)
+    grid_len = grid_path_length(free, axis, start, goal)
+    reachable = math.isfinite(grid_len)
+    t0 = time.perf_counter()
+    res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), _CLASSIFY,
+                   LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise),
+                   sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
+    secs = time.perf_counter() - t0
+    traj = np.asarray(res.trajectory)[:, :2]
+    driven = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) if len(traj) > 1 else 0.0
+    collided = res.min_clearance_m < R
+    hit = CLASSES.get(res.collision_class, str(res.collision_class)) if collided else None
+    if collided and res.dropped_obstacle is not None and res.collision_class == 23:
+        hit = "rock (dropped or not)"
+    row = (reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit)
+    ratio = f"{driven / grid_len:6.2f}" if reachable and res.success else "     -"
+    line = (f"{k:>4} {scene_seed:>5} {reachable!s:>5} {res.success!s:>3} {collided!s:>4} {res.replans:>7} {driven:>7.1f} "
+            f"{grid_len:>6.1f} {ratio} {res.min_clearance_m:>6.2f} {secs:>6.1f}  {res.reason[:60]}"
+            f"{f' ({hit})' if hit else ''}")
+    return row, line
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", type=int, nargs="+", metavar="K",
+                    help="run only these task numbers (the same tasks as in the full run: every task is still drawn)")
+    ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
+    ap.add_argument("--weights", default=None, help="a training checkpoint instead of the shipped weights")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="probability below which a point is an obstacle (default: the checkpoint's)")
+    ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
+                    help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
+    ap.add_argument("--revise-cell", type=float, default=LoopParams.revise_cell,
+                    help="cell (m) in which a closer look drops obstacles a farther one left (0: never; default %(default)s)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="tasks run in this many processes at once, one thread each (default 1: one process, 2 threads)")
+    args = ap.parse_args(argv)
+    band = (float(args.height_band[0]), float(args.height_band[1]))
+    workers = max(1, args.workers)
+    init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
+    jobs = ((task, band, args.revise_cell) for task in _tasks(args))
+    pool = None
+    if workers > 1:
+        import multiprocessing
+
+        pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init)
+        results: Iterator[tuple[tuple, str]] = pool.imap(_run_one, jobs)
+    else:
+        _init_worker(*init)
+        results = map(_run_one, jobs)
+    threshold = f"{args.threshold:.3f}" if args.threshold is not None else "the checkpoint's"
+    print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
+          f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m, {workers} worker(s)")
+    print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
+          f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
+    rows = []
+    for row, line in results:
+        rows.append(row)
+        print(line, flush=True)
+    if pool is not None:
+        pool.close()
+        pool.join()
     reach = [r for r in rows if r[0]]
     ok = [r for r in reach if r[1]]
     ratios = [r[4] for r in ok if r[4] is not None]
