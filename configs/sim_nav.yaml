@@ -9,7 +9,12 @@
 #   zero-shot on the ten real SemanticKITTI frames: 0.965 -> 0.919 (worse: it calls more ground an obstacle);
 #   closed loop (benches/bench_navigation.py --weights, configs/real.yaml fine-tuned from it with 32 of
 #   these scans): 41/64 reachable goals and 17 collisions, against 44/64 and 25 for the shipped weights.
-#   Not shipped yet: the default weights would change, so the real cross-validation must be rerun first.
+#   Real cross-validation from these weights (tenext.training.crossval ... --init runs/sim_nav/best.pt,
+#   the README's folds and configs/kitti_finetune.yaml): fine-tuned F1 mean 0.970 (min 0.945), mIoU 0.924
+#   (min 0.885), RELLIS-3D zero-shot 0.954 / 0.874 -- level with the shipped chain's 0.970 / 0.924 and
+#   0.955 / 0.878 -- while the un-fine-tuned F1 drops to 0.916 (from 0.964).
+#   Not shipped yet (session 5 ran out of time to re-measure everything the README states about the
+#   default weights); shipping them is the next step for the closed loop.
 #   python -m tenext.train --config configs/sim_nav.yaml
 #   python -m tenext.train --config configs/real.yaml --set out_dir=runs/real_nav --set model.init=runs/sim_nav/best.pt \
 #     --set data.synthetic_train=32 --set data.synthetic_seed=5208 \
