@@ -126,8 +126,12 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
         _THRESHOLD = threshold
 
 
-def _tasks(args: argparse.Namespace) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, float]]:
-    """(task number, scene seed, start, goal, yaw), drawn in order from ``--seed`` whatever ``--only`` keeps."""
+Task = tuple[int, int, Scene, np.ndarray, np.ndarray, float, float]
+
+
+def _tasks(args: argparse.Namespace) -> Iterator[Task]:
+    """(task number, scene seed, scene, start, goal, yaw, grid length), drawn in order from ``--seed`` whatever
+    ``--only`` keeps. The scene travels to the worker with its task, so it is built once."""
     rng = np.random.default_rng(args.seed)
     for k in range(args.tasks):
         scene_seed = int(rng.integers(0, 10_000))
@@ -140,15 +144,12 @@ def _tasks(args: argparse.Namespace) -> Iterator[tuple[int, int, np.ndarray, np.
         yaw = float(rng.uniform(-np.pi, np.pi))
         if args.only is not None and k not in args.only:
             continue
-        yield k, scene_seed, start, goal, yaw
+        yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[tuple[int, int, np.ndarray, np.ndarray, float], tuple[float, float], float]) -> tuple[tuple, str]:
+def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, start, goal, yaw), band, revise = job
-    scene = Scene(scene_seed)
-    free, axis = free_grid(scene, R)
-    grid_len = grid_path_length(free, axis, start, goal)
+    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), _CLASSIFY,

@@ -337,18 +337,15 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
         z0 = float(scene.ground(np.array(pose.x), np.array(pose.y))) + sensor.height
         pw = to_world(pts, (pose.x, pose.y, pose.psi), z0)
         prob = np.array(classify(pts), dtype=np.float64)
+        unseen = [np.zeros((0, 3))]  # sensor-frame hazard points that no return (so no classifier) stands for
         if p.low_returns:
             low = low_return_hazards(pts, sensor)
             prob[low.returned] = 0.0
-            pw_all = np.vstack([pw, to_world(low.lost_points, (pose.x, pose.y, pose.psi), z0)])
-            prob = np.concatenate([prob, np.zeros(low.lost_points.shape[0])])
-        else:
-            pw_all = pw
+            unseen.append(low.lost_points)
         if p.shadows:
-            dark = shadow_hazards(pts, sensor)
-            pw_all = np.vstack([pw_all, to_world(dark, (pose.x, pose.y, pose.psi), z0)])
-            prob = np.concatenate([prob, np.zeros(dark.shape[0])])
-        world.add_scan(pw_all, prob, (pose.x, pose.y))
+            unseen.append(shadow_hazards(pts, sensor))
+        hazards = to_world(np.vstack(unseen), (pose.x, pose.y, pose.psi), z0)
+        world.add_scan(np.vstack([pw, hazards]), np.concatenate([prob, np.zeros(hazards.shape[0])]), (pose.x, pose.y))
         if first:
             world.add_blind_zone((pose.x, pose.y))
         mask = _truth_mask(to_binary, pw, cls, scene.ground(pw[:, 0], pw[:, 1]), 1.5)

@@ -71,16 +71,15 @@ def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, s
     azimuth[beam[inside], col[inside]] = np.arctan2(xyz[:, 1], xyz[:, 0])
     elevation = np.radians(sensor.fov_up - np.arange(beams) * (sensor.fov_up - sensor.fov_down) / (beams - 1))
     # Row b is the near return; its far neighbour is the nearest returned beam above it (row b - k).
-    far_d = np.full((beams, cols), np.nan)
-    far_z = np.full((beams, cols), np.nan)
-    far_e = np.full((beams, cols), np.nan)
+    rows, columns = np.arange(beams)[:, None], np.arange(cols)[None, :]
+    far_row = np.full((beams, cols), -1)
     for k in range(max_skip, 0, -1):  # nearer rows overwrite farther ones
-        d_k = np.full((beams, cols), np.nan)
-        z_k = np.full((beams, cols), np.nan)
-        d_k[k:], z_k[k:] = dist[:-k], height[:-k]
-        ok = np.isfinite(d_k)
-        far_d[ok], far_z[ok] = d_k[ok], z_k[ok]
-        far_e[ok] = np.broadcast_to(np.concatenate([np.full(k, np.nan), elevation[:-k]])[:, None], (beams, cols))[ok]
+        above = np.maximum(rows - k, 0)
+        far_row = np.where((rows >= k) & np.isfinite(dist[above, columns]), rows - k, far_row)
+    has_far, row = far_row >= 0, np.maximum(far_row, 0)
+    far_d = np.where(has_far, dist[row, columns], np.nan)
+    far_z = np.where(has_far, height[row, columns], np.nan)
+    far_e = np.where(has_far, elevation[row], np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         level = -height / np.tan(-far_e)  # where level ground at the near return's height meets the far beam
         drop = _rolling(height, window, np.fmin) - _rolling(far_z, window, np.fmax)

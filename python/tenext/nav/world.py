@@ -71,14 +71,14 @@ class TraversabilityMap:
         prob = np.asarray(probabilities)
         ok = np.isfinite(prob) & np.isfinite(p).all(axis=1)
         trav = ok & (prob >= self.threshold)
-        rng = np.hypot(p[:, 0] - float(sensor_xy[0]), p[:, 1] - float(sensor_xy[1]))
+        ranges = np.hypot(p[:, 0] - float(sensor_xy[0]), p[:, 1] - float(sensor_xy[1]))
         if self.revise_cell > 0 and self.obstacles_xy.shape[0]:
-            keep = ~self._overruled(p[trav, :2], rng[trav], p[ok & ~trav, :2])
+            keep = ~self._overruled(p[trav, :2], ranges[trav], p[ok & ~trav, :2])
             self.obstacles_xy, self.obstacle_range = self.obstacles_xy[keep], self.obstacle_range[keep]
         self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
         self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
         self._support = self._planning = None
-        obstacles, obstacle_range = p[ok & ~trav], rng[ok & ~trav]
+        obstacles, obstacle_range = p[ok & ~trav], ranges[ok & ~trav]
         if self.height_band is not None and obstacles.shape[0]:
             ground = self.support().query(np.ascontiguousarray(obstacles[:, :2]))
             height = obstacles[:, 2] - ground
