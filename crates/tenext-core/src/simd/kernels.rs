@@ -69,6 +69,17 @@ fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usi
         fma_block::<T, R, ACC>(x, cin, w, cout, col0, &src[j..j + R], &dst[j..j + R], base, out);
         j += R;
     }
+    // The leftover rows in tiles of 4 and 2 before single rows: a one-row tile is a chain of
+    // dependent multiply-adds (latency-bound, about 4x slower per pair), and with segments of a
+    // few dozen pairs the leftovers are a large share of the work.
+    if R > 4 && n - j >= 4 {
+        fma_block::<T, 4, ACC>(x, cin, w, cout, col0, &src[j..j + 4], &dst[j..j + 4], base, out);
+        j += 4;
+    }
+    if R > 2 && n - j >= 2 {
+        fma_block::<T, 2, ACC>(x, cin, w, cout, col0, &src[j..j + 2], &dst[j..j + 2], base, out);
+        j += 2;
+    }
     while j < n {
         fma_block::<T, 1, ACC>(x, cin, w, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
         j += 1;

@@ -234,14 +234,16 @@ mod tests {
     #[test]
     fn simd_twins_agree_bitwise_with_scalar() {
         let mut rng = Lcg::new(7);
-        for &(cin, cout) in &[(1, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7)] {
+        // pair counts leave every combination of 4-, 2- and 1-row leftover tiles after full tiles of 4, 6 and 8
+        let shapes = [(1, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7)];
+        for (&(cin, cout), n_pairs) in shapes.iter().flat_map(|s| [(s, 32u32), (s, 37), (s, 38), (s, 39)]) {
             let n_in = 50;
             let x = rand_vec(&mut rng, n_in * cin);
             let w = rand_vec(&mut rng, cin * cout);
-            let src: Vec<u32> = (0..37).map(|_| rng.next() % n_in as u32).collect();
-            let dst: Vec<u32> = (0..37u32).map(|j| 5 + 2 * j).collect();
+            let src: Vec<u32> = (0..n_pairs).map(|_| rng.next() % n_in as u32).collect();
+            let dst: Vec<u32> = (0..n_pairs).map(|j| 5 + 2 * j).collect();
             let base = 5;
-            let init = rand_vec(&mut rng, 80 * cout);
+            let init = rand_vec(&mut rng, 90 * cout);
             let mut expect = init.clone();
             kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut expect);
             // a naive loop with the same fused multiply-add order
@@ -272,7 +274,7 @@ mod tests {
                 assert_eq!(over, onto_zero, "fma_rows overwrite {isa:?} cin {cin} cout {cout}");
             }
 
-            let n_out = 80;
+            let n_out = 90;
             let g = rand_vec(&mut rng, n_out * cout);
             let acc0 = rand_vec(&mut rng, cin * cout);
             let mut expect = acc0.clone();
