@@ -77,6 +77,47 @@ def test_tenext_block_fused_equals_the_module_path(c_in: int, c_out: int) -> Non
     _close(fast, ref)
 
 
+@pytest.mark.parametrize("head_channels", [1, 3])
+def test_tenext_block_with_the_head_in_its_pass_equals_block_then_head(head_channels: int) -> None:
+    block = _randomise(TeNextBlock(64, 96, kernel_size=3), 5)
+    head = _randomise(tn.Linear(96, head_channels, bias=True), 6)
+    x = _cloud(5, 64)
+    with torch.no_grad():
+        assert block._fusable(x)
+        fused = block._forward_fused(x, head=head).feats
+        separate = head(block(x)).feats
+    with torch.enable_grad():
+        ref = head(block(x)).feats.detach()
+    assert fused.shape == (len(x), head_channels)
+    assert torch.equal(fused, separate)  # the same kernels, only the intermediate is not stored
+    _close(fused, ref)
+
+
+def _expand_step_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
+    """x (n, 24), weight (24, 96), LayerNorm gamma and beta, residual (n, 96): a TE-NeXt block's expand step."""
+    x = rng.normal(size=(n, 24)).astype(np.float32)
+    w = rng.normal(size=(24, 96)).astype(np.float32)
+    g, b = rng.normal(size=96).astype(np.float32), rng.normal(size=96).astype(np.float32)
+    return x, w, g, b, rng.normal(size=(n, 96)).astype(np.float32)
+
+
+def test_core_linear_head_is_a_second_linear_in_the_same_pass() -> None:
+    rng = np.random.default_rng(12)
+    x, w, g, b, res = _expand_step_inputs(rng, 1000)
+    hw, hb = rng.normal(size=(96, 1)).astype(np.float32), rng.normal(size=1).astype(np.float32)
+    mid = _core.linear(x, w, gamma=g, beta=b, act="gelu", residual=res)
+    got = _core.linear(x, w, gamma=g, beta=b, act="gelu", residual=res, head_weight=hw, head_bias=hb)
+    assert got.shape == (1000, 1)
+    assert np.array_equal(got, _core.linear(mid, hw, bias=hb))
+    np.testing.assert_allclose(got, mid.astype(np.float64) @ hw + hb, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="head_weight has shape"):
+        _core.linear(x, w, head_weight=np.ones((24, 1), np.float32))
+    with pytest.raises(ValueError, match="head_bias needs head_weight"):
+        _core.linear(x, w, head_bias=hb)
+    with pytest.raises(ValueError, match="head bias has 2 values"):
+        _core.linear(x, w, head_weight=hw, head_bias=np.ones(2, np.float32))
+
+
 def test_tenext_block_in_training_mode_keeps_drop_path() -> None:
     block = _randomise(TeNextBlock(16, 16, kernel_size=3, drop_path=0.5), 1).train()
     x = _cloud(5, 16)
@@ -181,11 +222,7 @@ def test_core_dense_calls_reject_bad_arguments() -> None:
 
 
 def test_dense_kernels_are_identical_at_one_and_two_threads() -> None:
-    rng = np.random.default_rng(9)
-    x = rng.normal(size=(100_000, 24)).astype(np.float32)
-    w = rng.normal(size=(24, 96)).astype(np.float32)
-    g, b = rng.normal(size=96).astype(np.float32), rng.normal(size=96).astype(np.float32)
-    res = rng.normal(size=(100_000, 96)).astype(np.float32)
+    x, w, g, b, res = _expand_step_inputs(np.random.default_rng(9), 100_000)
     out = {}
     for t in (1, 2):
         tenext.set_num_threads(t)

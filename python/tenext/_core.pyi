@@ -70,6 +70,8 @@ def linear(
     eps: float = 1e-5,
     act: str = "identity",
     residual: npt.NDArray[np.float32] | None = None,
+    head_weight: npt.NDArray[np.float32] | None = None,
+    head_bias: npt.NDArray[np.float32] | None = None,
 ) -> npt.NDArray[np.float32]: ...
 def layer_norm(
     x: npt.NDArray[np.float32],

@@ -49,26 +49,42 @@ pub(crate) fn check_norm(norm: &RowNorm<'_>, c: usize) -> Result<()> {
     Ok(())
 }
 
-/// `y = x @ weight + bias`, then (if given) `y = norm(y)`, then (if given) `y += residual`.
+/// A second per-row linear layer applied to each block of [`linear`]'s output while it is in cache
+/// (a network's head after its last block): then only its `c` columns per row are written.
+#[derive(Debug, Clone, Copy)]
+pub struct Head<'a> {
+    /// `(c_out, c)` row-major (the transpose of `torch.nn.Linear.weight`).
+    pub weight: &'a [f32],
+    /// Output columns.
+    pub c: usize,
+    /// `c` values, or none.
+    pub bias: Option<&'a [f32]>,
+}
+
+/// `y = x @ weight + bias`, then (if given) `y = norm(y)`, then (if given) `y += residual`, then
+/// (if given) `y = y @ head.weight + head.bias`.
 ///
 /// `x` is `(n_rows, c_in)`, `weight` `(c_in, c_out)` (the transpose of `torch.nn.Linear.weight`),
 /// `bias` and the norm's parameters `c_out` values, `residual` `(n_rows, c_out)`, all row-major.
+/// The result has `c_out` columns, or `head.c` with a head.
 ///
 /// ```
-/// use tenext_core::{linear, Activation, RowNorm};
+/// use tenext_core::{linear, Activation, Head, RowNorm};
 /// let x = [1.0, 2.0, 3.0, -1.0];                  // 2 rows, C_in = 2
 /// let w = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];         // rows of W: (1, 0, 0) and (1, 1, 1)
-/// assert_eq!(linear(&x, 2, 2, &w, 3, None, None, None).unwrap(), vec![3.0, 2.0, 2.0, 2.0, -1.0, -1.0]);
+/// assert_eq!(linear(&x, 2, 2, &w, 3, None, None, None, None).unwrap(), vec![3.0, 2.0, 2.0, 2.0, -1.0, -1.0]);
 /// let norm = RowNorm { gamma: &[1.0; 3], beta: &[0.0; 3], eps: 1e-5, act: Activation::Relu };
-/// let y = linear(&x, 2, 2, &w, 3, None, Some(&norm), None).unwrap();
+/// let y = linear(&x, 2, 2, &w, 3, None, Some(&norm), None, None).unwrap();
 /// assert!(y[0] > 1.4 && y[1] == 0.0 && y[2] == 0.0); // (3, 2, 2) normalised: (1.41, -0.71, -0.71), ReLU
+/// let head = Head { weight: &[1.0, 1.0, 1.0], c: 1, bias: Some(&[0.5]) }; // sum of the columns + 0.5
+/// assert_eq!(linear(&x, 2, 2, &w, 3, None, None, None, Some(&head)).unwrap(), vec![7.5, 0.5]);
 /// ```
 #[allow(clippy::too_many_arguments)]
 pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
-              residual: Option<&[f32]>) -> Result<Vec<f32>> {
+              residual: Option<&[f32]>, head: Option<&Head<'_>>) -> Result<Vec<f32>> {
     check_matrix_len("x", x.len(), n_rows, c_in)?;
     check_matrix_len("weight", weight.len(), c_in, c_out)?;
-    let n_out = rows_times("output", n_rows, c_out)?;
+    let n_mid = rows_times("output", n_rows, c_out)?;
     if let Some(b) = bias {
         check_len("bias", b.len(), c_out)?;
     }
@@ -76,31 +92,51 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
         check_norm(nm, c_out)?;
     }
     if let Some(r) = residual {
-        check_len("residual", r.len(), n_out)?;
+        check_len("residual", r.len(), n_mid)?;
+    }
+    if let Some(h) = head {
+        check_matrix_len("head weight", h.weight.len(), c_out, h.c)?;
+        if let Some(b) = h.bias {
+            check_len("head bias", b.len(), h.c)?;
+        }
     }
     if n_rows > u32::MAX as usize {
         return Err(Error::TooLarge(format!("{n_rows} rows, more than 2^32")));
     }
-    let mut out = parallel::zeros(n_out);
-    if c_out == 0 || n_rows == 0 {
+    let c_res = head.map_or(c_out, |h| h.c);
+    let mut out = parallel::zeros(rows_times("output", n_rows, c_res)?);
+    if c_res == 0 || n_rows == 0 {
         return Ok(out);
     }
     let isa = Isa::detect();
-    parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c_out, |b, block| {
+    parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c_res, |b, block| {
         let r0 = b * BLOCK_ROWS;
-        let rows = block.len() / c_out;
-        if let Some(bias) = bias {
-            block.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
-        }
+        let rows = block.len() / c_res;
         let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();
+        let mut mid_buf = Vec::new();
+        let mid: &mut [f32] = if head.is_some() {
+            mid_buf.resize(rows * c_out, 0f32);
+            &mut mid_buf
+        } else {
+            &mut *block
+        };
+        if let Some(bias) = bias {
+            mid.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
+        }
         // Without a bias the kernel overwrites the rows and never reads the fresh buffer.
-        simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &idx, &idx, r0, block);
+        simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &idx, &idx, r0, mid);
+        let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
         if let Some(nm) = norm {
-            let mut scratch = vec![0f32; c_out];
-            let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
-            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, block, &mut scratch);
-        } else if let Some(r) = residual {
-            block.iter_mut().zip(&r[r0 * c_out..(r0 + rows) * c_out]).for_each(|(o, &v)| *o += v);
+            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, mid, &mut vec![0f32; c_out]);
+        } else if let Some(r) = res {
+            mid.iter_mut().zip(r).for_each(|(o, &v)| *o += v);
+        }
+        if let Some(h) = head {
+            if let Some(hb) = h.bias {
+                block.chunks_exact_mut(h.c).for_each(|row| row.copy_from_slice(hb));
+            }
+            let local: Vec<u32> = (0..rows as u32).collect();
+            simd::fma_rows(isa, h.bias.is_some(), &mid_buf, c_out, h.weight, h.c, &local, &local, 0, block);
         }
     });
     Ok(out)
@@ -174,14 +210,14 @@ mod tests {
             let norm = RowNorm { gamma: &gamma, beta: &beta, eps: 1e-5, act: Activation::Relu };
             let expect = reference(&x, n, ci, &w, co, &bias, &norm, &res);
             crate::set_num_threads(1);
-            let one = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res)).unwrap();
+            let one = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res), None).unwrap();
             crate::set_num_threads(3);
-            let three = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res)).unwrap();
+            let three = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res), None).unwrap();
             assert_eq!(one, three, "thread count changed the bits ({n}, {ci}, {co})");
             for (g, e) in one.iter().zip(&expect) {
                 assert!((*g as f64 - e).abs() <= 1e-4 * (1.0 + e.abs()), "({n}, {ci}, {co}): {g} vs {e}");
             }
-            let plain = linear(&x, n, ci, &w, co, None, None, None).unwrap();
+            let plain = linear(&x, n, ci, &w, co, None, None, None, None).unwrap();
             for r in 0..n {
                 for j in 0..co {
                     let e: f64 = (0..ci).map(|c| x[r * ci + c] as f64 * w[c * co + j] as f64).sum();
@@ -189,8 +225,19 @@ mod tests {
                 }
             }
             let ln = layer_norm(&plain, n, co, &norm, None).unwrap();
-            let fused = linear(&x, n, ci, &w, co, None, Some(&norm), None).unwrap();
+            let fused = linear(&x, n, ci, &w, co, None, Some(&norm), None, None).unwrap();
             assert_eq!(ln, fused, "norm after the block and norm as its own pass differ");
+            for hc in [1, 3, 17] {
+                let (hw, hb) = (rand_vec(&mut rng, co * hc), rand_vec(&mut rng, hc));
+                let head = Head { weight: &hw, c: hc, bias: Some(&hb) };
+                let two_calls = linear(&one, n, co, &hw, hc, Some(&hb), None, None, None).unwrap();
+                crate::set_num_threads(1);
+                let fused1 = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res), Some(&head)).unwrap();
+                crate::set_num_threads(3);
+                let fused3 = linear(&x, n, ci, &w, co, Some(&bias), Some(&norm), Some(&res), Some(&head)).unwrap();
+                assert_eq!(fused1, two_calls, "head in the same pass vs a second call ({n}, {ci}, {co}) -> {hc}");
+                assert_eq!(fused1, fused3, "thread count changed the head's bits");
+            }
         }
         crate::set_num_threads(2);
     }
@@ -198,13 +245,17 @@ mod tests {
     #[test]
     fn bad_shapes_are_errors() {
         let norm = RowNorm { gamma: &[1.0; 2], beta: &[0.0; 2], eps: 1e-5, act: Activation::Identity };
-        assert!(matches!(linear(&[1.0; 3], 2, 2, &[1.0; 4], 2, None, None, None), Err(Error::InvalidArgument(_))));
-        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 3], 2, None, None, None), Err(Error::InvalidArgument(_))));
-        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, Some(&[0.0]), None, None), Err(Error::InvalidArgument(_))));
-        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, None, None, Some(&[0.0; 3])), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 3], 2, 2, &[1.0; 4], 2, None, None, None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 3], 2, None, None, None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, Some(&[0.0]), None, None, None), Err(Error::InvalidArgument(_))));
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, None, None, Some(&[0.0; 3]), None), Err(Error::InvalidArgument(_))));
         assert!(matches!(layer_norm(&[1.0; 4], 2, 2, &RowNorm { eps: 0.0, ..norm }, None), Err(Error::InvalidArgument(_))));
         assert!(matches!(layer_norm(&[1.0; 4], 2, 2, &RowNorm { gamma: &[1.0], ..norm }, None), Err(Error::InvalidArgument(_))));
-        assert!(matches!(linear(&[], usize::MAX, 2, &[1.0; 4], 2, None, None, None), Err(Error::TooLarge(_))));
+        assert!(matches!(linear(&[], usize::MAX, 2, &[1.0; 4], 2, None, None, None, None), Err(Error::TooLarge(_))));
+        let bad_head = Head { weight: &[1.0; 3], c: 1, bias: None };
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, None, None, None, Some(&bad_head)), Err(Error::InvalidArgument(_))));
+        let bad_bias = Head { weight: &[1.0; 2], c: 1, bias: Some(&[0.0; 2]) };
+        assert!(matches!(linear(&[1.0; 4], 2, 2, &[1.0; 4], 2, None, None, None, Some(&bad_bias)), Err(Error::InvalidArgument(_))));
         assert_eq!(layer_norm(&[], 0, 2, &norm, None).unwrap(), Vec::<f32>::new());
     }
 }

@@ -49,7 +49,7 @@ mod voxelize;
 pub mod test_utils;
 
 pub use conv::ConvPlan;
-pub use dense::{layer_norm, linear, Activation, RowNorm};
+pub use dense::{layer_norm, linear, Activation, Head, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
 pub use kernel_map::{

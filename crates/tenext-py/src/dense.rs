@@ -50,9 +50,11 @@ fn residual_matrix<'py>(obj: Option<&Bound<'py, PyAny>>, rows: usize, cols: usiz
     Ok(r)
 }
 
-/// `x @ weight (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are given, then `+ residual`.
+/// `x @ weight (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are given, then
+/// `+ residual`, then `@ head_weight (+ head_bias)` when `head_weight` is given.
 #[pyfunction]
-#[pyo3(signature = (x, weight, *, bias = None, gamma = None, beta = None, eps = 1e-5, act = "identity", residual = None))]
+#[pyo3(signature = (x, weight, *, bias = None, gamma = None, beta = None, eps = 1e-5, act = "identity", residual = None,
+                    head_weight = None, head_bias = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn linear<'py>(
     py: Python<'py>,
@@ -64,6 +66,8 @@ pub fn linear<'py>(
     eps: f32,
     act: &str,
     residual: Option<&Bound<'py, PyAny>>,
+    head_weight: Option<&Bound<'py, PyAny>>,
+    head_bias: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let act = activation(act)?;
     let xa = extract_2d::<f32>(x, "x", "float32 (N, C_in)")?;
@@ -79,8 +83,22 @@ pub fn linear<'py>(
     let norm = row_norm(&arrays, eps, act)?;
     let ra = residual_matrix(residual, n, co)?;
     let rs = ra.as_ref().map(|r| matrix(r, "residual").map(|m| m.0)).transpose()?;
-    let out = core(py.detach(|| tenext_core::linear(xs, n, ci, ws, co, bs, norm.as_ref(), rs)))?;
-    vec_to_numpy_shaped(py, out, [n, co])
+    if head_weight.is_none() && head_bias.is_some() {
+        return Err(PyValueError::new_err("head_bias needs head_weight"));
+    }
+    let hwa = head_weight.map(|h| extract_2d::<f32>(h, "head_weight", "float32 (C_out, C_head)")).transpose()?;
+    let hw = hwa.as_ref().map(|h| matrix(h, "head_weight")).transpose()?;
+    if let Some((_, [hi, hc])) = hw {
+        if hi != co {
+            return Err(PyValueError::new_err(format!("head_weight has shape ({hi}, {hc}), expected ({co}, C_head) after weight ({ci}, {co})")));
+        }
+    }
+    let hba = head_bias.map(|b| vector(b, "head_bias")).transpose()?;
+    let hbs = hba.as_ref().map(|b| slice(b, "head_bias")).transpose()?;
+    let head = hw.map(|(weight, [_, c])| tenext_core::Head { weight, c, bias: hbs });
+    let cols = head.map_or(co, |h| h.c);
+    let out = core(py.detach(|| tenext_core::linear(xs, n, ci, ws, co, bs, norm.as_ref(), rs, head.as_ref())))?;
+    vec_to_numpy_shaped(py, out, [n, cols])
 }
 
 /// LayerNorm over each row of `x` (N, C), then the activation, then `+ residual`.

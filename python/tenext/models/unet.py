@@ -144,9 +144,25 @@ class SparseUNet(nn.Module):
         for down, stage in zip(self.down, self.encoder, strict=True):
             h = stage(down(h))
             skips[h.stride] = h
-        for up, stage in zip(self.up, self.decoder, strict=True):
+        for i, (up, stage) in enumerate(zip(self.up, self.decoder, strict=True)):
             h = up(h)
             if h.stride in self.cfg.skip_strides:
                 h = cat(h, skips[h.stride])
+            if i == len(self.decoder) - 1:
+                return self._last_stage_and_head(stage, h)
             h = stage(h)
         return self.head(h)
+
+    def _last_stage_and_head(self, stage: nn.Sequential, h: SparseTensor) -> SparseTensor:
+        """The last decoder stage, then the head; under inference a last TE-NeXt block and the head share one pass.
+
+        The block's widest tensor (its output, at full resolution) then never leaves the cache: only
+        the logits are written.
+        """
+        blocks = list(stage)
+        for block in blocks[:-1]:
+            h = block(h)
+        last = blocks[-1] if blocks else None
+        if isinstance(last, TeNextBlock) and isinstance(self.head, tn.Linear) and last._fusable(h):
+            return last._forward_fused(h, head=self.head)
+        return self.head(h if last is None else last(h))

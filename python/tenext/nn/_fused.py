@@ -45,12 +45,20 @@ def norm_params(norm: nn.LayerNorm) -> tuple[torch.Tensor, torch.Tensor, float] 
     return gamma, beta, float(norm.eps)
 
 
+def transposed_weight(lin: nn.Linear) -> torch.Tensor:
+    """``lin.weight.T`` as a contiguous ``(C_in, C_out)`` tensor (numpy's copy: torch's would run on its OpenMP pool)."""
+    return torch.from_numpy(np.ascontiguousarray(lin.weight.detach().numpy().T))
+
+
 def linear(feats: torch.Tensor, lin: nn.Linear, norm: nn.LayerNorm | None = None, act: str = "identity",
-           residual: torch.Tensor | None = None) -> torch.Tensor:
-    """``act(norm(lin(feats))) + residual`` in one core pass (call only where `use_fast_path` holds)."""
+           residual: torch.Tensor | None = None, head: nn.Linear | None = None) -> torch.Tensor:
+    """``act(norm(lin(feats))) + residual`` in one core pass (call only where `use_fast_path` holds).
+
+    With ``head``, that result goes through the head Linear in the same pass and only the head's
+    output is returned (the wide intermediate is never written out).
+    """
     params = None if norm is None else norm_params(norm)
     if norm is not None and params is None:
         raise ValueError("the fused path needs a LayerNorm over the channel dimension")
-    # numpy's transpose copy: torch's would run on its OpenMP pool (see the module docs)
-    weight_t = torch.from_numpy(np.ascontiguousarray(lin.weight.detach().numpy().T))
-    return ops.fused_linear(feats, weight_t, lin.bias, norm=params, act=act, residual=residual)
+    head_args = None if head is None else (transposed_weight(head), head.bias)
+    return ops.fused_linear(feats, transposed_weight(lin), lin.bias, norm=params, act=act, residual=residual, head=head_args)

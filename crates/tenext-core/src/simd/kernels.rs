@@ -2,7 +2,8 @@
 //! twins; inlined into the `#[target_feature]` wrappers of `x86.rs` they compile to AVX2 / AVX-512.
 //!
 //! Every product is accumulated with `f32::mul_add` (one rounding), in a fixed order per output
-//! element, so every ISA and every tiling produces bitwise the same result. Register tiles are
+//! element, so every ISA and every tiling produces bitwise the same result. (A single output
+//! column is a dot product in 16 lane sums instead, the same on every ISA too.) Register tiles are
 //! `[[f32; T]; R]` arrays with constant bounds, which LLVM keeps in vector registers.
 //!
 //! `WIDE` picks register tiles sized for 32 registers of 16 lanes (AVX-512) instead of 16
@@ -17,6 +18,17 @@
 /// Without `ACC` the rows are overwritten (`=` instead of `+=`): the kernel never reads `out`.
 #[inline(always)]
 pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+    if cout == 1 {
+        // one output column (a per-voxel logit): a dot product along the row, not a scalar
+        // multiply-add chain per input channel
+        for (&s, &d) in src.iter().zip(dst) {
+            let s = s as usize * cin;
+            let v = lane_dot(&x[s..s + cin], &w[..cin]);
+            let o = &mut out[d as usize - base];
+            *o = if ACC { *o + v } else { v };
+        }
+        return;
+    }
     let mut col0 = 0;
     while col0 < cout {
         let rem = cout - col0;
@@ -209,6 +221,12 @@ fn lane_sum(v: &[f32], mut f: impl FnMut(f32) -> f32) -> f32 {
     for (t, &x) in chunks.remainder().iter().enumerate() {
         acc[t] += f(x);
     }
+    lane_tree(acc)
+}
+
+/// The sum of 16 lane sums by a fixed tree (lane `t` plus lane `t + 8`, then `t + 4`, ...).
+#[inline(always)]
+fn lane_tree(mut acc: [f32; 16]) -> f32 {
     let mut w = 8;
     while w > 0 {
         for t in 0..w {
@@ -217,6 +235,23 @@ fn lane_sum(v: &[f32], mut f: impl FnMut(f32) -> f32) -> f32 {
         w /= 2;
     }
     acc[0]
+}
+
+/// `a . b` in a fixed order: 16 lane sums of fused multiply-adds (element `j` into lane `j % 16`),
+/// then the fixed tree of [`lane_sum`].
+#[inline(always)]
+fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let (mut ca, mut cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    for (xa, xb) in (&mut ca).zip(&mut cb) {
+        for t in 0..16 {
+            acc[t] = xa[t].mul_add(xb[t], acc[t]);
+        }
+    }
+    for (t, (&xa, &xb)) in ca.remainder().iter().zip(cb.remainder()).enumerate() {
+        acc[t] = xa.mul_add(xb, acc[t]);
+    }
+    lane_tree(acc)
 }
 
 /// `erfc(t)` for `t >= 0` by Abramowitz & Stegun 7.1.28 (`1 / (1 + a1 t + ... + a6 t^6)^16`,
