@@ -57,14 +57,54 @@ pub struct ConvPlan {
 }
 
 fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
-    // A branch-free min / max pass (vectorises) proves every index in range; only a failure walks
-    // the array again to name the first bad index.
-    let (lo, hi) = idx.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    // One parallel pass converts and takes each chunk's min / max (branch-free, so it vectorises);
+    // only a failure walks the array again to name the first bad index.
+    let chunk = parallel::chunk_len(idx.len(), 1 << 16);
+    let mut out = vec![0u32; idx.len()];
+    let mut bounds = vec![(i32::MAX, i32::MIN); idx.len().div_ceil(chunk.max(1))];
+    parallel::for_each_owned(out.chunks_mut(chunk.max(1)).zip(bounds.iter_mut()).collect(), |c, (dst, b)| {
+        let src = &idx[c * chunk..c * chunk + dst.len()];
+        let (mut lo, mut hi) = (i32::MAX, i32::MIN);
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d = v as u32;
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        *b = (lo, hi);
+    });
+    let (lo, hi) = bounds.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
     if !idx.is_empty() && (lo < 0 || hi as i64 >= n as i64) {
         let bad = idx.iter().copied().find(|&v| v < 0 || v as i64 >= n as i64).unwrap_or(hi);
         return Err(Error::IndexOutOfBounds { what: what.into(), index: bad as i64, len: n });
     }
-    Ok(parallel::map_chunks(idx, |&v| v as u32))
+    Ok(out)
+}
+
+/// Whether every offset's destinations strictly ascend (offsets in parallel; the comparisons
+/// branch-free so they vectorise: maps from [`crate::kernel_map`] always pass, so there is no
+/// early exit to gain).
+fn ascending_per_offset(dst: &[u32], offset_ptr: &[usize]) -> bool {
+    parallel::map_tasks(offset_ptr.len() - 1, |k| {
+        let d = &dst[offset_ptr[k]..offset_ptr[k + 1]];
+        d.iter().zip(d.iter().skip(1)).fold(true, |ok, (a, b)| ok & (a < b))
+    })
+    .into_iter()
+    .all(|ok| ok)
+}
+
+/// The number of leading values of the ascending `v` below `bound`: an exponential search from the
+/// front, then a binary search in the last step. A block's run of one offset is a few dozen pairs
+/// at the front of thousands, so this stays within a few cache lines where a binary search over
+/// the whole rest missed the cache at every step.
+fn gallop_below(v: &[u32], bound: u32) -> usize {
+    let mut lo = 0;
+    let mut step = 1;
+    while lo + step <= v.len() && v[lo + step - 1] < bound {
+        lo += step;
+        step *= 2;
+    }
+    let hi = (lo + step).min(v.len());
+    lo + v[lo..hi].partition_point(|&d| d < bound)
 }
 
 /// Rows per block: enough that an offset has a few dozen pairs per block (weight reuse), few
@@ -83,8 +123,7 @@ impl Blocked {
     /// Sorts every offset's pairs by destination (stable; a no-op for maps from [`crate::kernel_map`])
     /// and cuts them into segments per block of destination rows.
     fn build(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
-        let sorted = (0..offset_ptr.len() - 1).all(|k| dst[offset_ptr[k]..offset_ptr[k + 1]].windows(2).all(|w| w[0] < w[1]));
-        if !sorted {
+        if !ascending_per_offset(&dst, offset_ptr) {
             // One stable radix sort of all pairs by (offset, destination) instead of a comparison
             // sort per offset: the by-input layout of every map takes this path.
             let mut keys = vec![0u64; dst.len()];
@@ -111,7 +150,7 @@ impl Blocked {
             while p < hi {
                 let b = dst[p] as usize / rows_per_block;
                 let end_row = ((b + 1) * rows_per_block) as u32;
-                let q = p + dst[p..hi].partition_point(|&d| d < end_row);
+                let q = p + gallop_below(&dst[p..hi], end_row);
                 out.push((k as u32, p, q, b));
                 p = q;
             }
@@ -444,6 +483,16 @@ mod tests {
         let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
         for (j, (&g, &w)) in got.iter().zip(want).enumerate() {
             assert!((g as f64 - w).abs() <= 1e-5 * scale + 1e-5 * w.abs(), "{what}[{j}]: {g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn gallop_below_equals_partition_point() {
+        let v: Vec<u32> = (0..300u32).map(|i| i * 3 + (i % 7)).collect();
+        for n in [0usize, 1, 2, 5, 64, 300] {
+            for bound in [0u32, 1, 2, 3, 50, 511, 897, 2000] {
+                assert_eq!(gallop_below(&v[..n], bound), v[..n].partition_point(|&d| d < bound), "n {n} bound {bound}");
+            }
         }
     }
 
