@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _cloud_writers import pointcloud2, write_bag, write_las, write_pcd, write_ply
+from tenext import _core
 from tenext.data.synthetic import Sensor, generate_scan
 from tenext.infer import UNCLASSIFIED, NoPointsError, as_transform, main, predict, predict_scan
 from tenext.models import GeometricBaseline, load_default
@@ -82,6 +83,33 @@ def test_transform_is_applied_first(scan: np.ndarray) -> None:
         as_transform(np.eye(3))
     with pytest.raises(ValueError, match="last row"):
         as_transform(np.ones((4, 4)))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_core_screen_equals_the_numpy_screen(dtype: type) -> None:
+    rng = np.random.default_rng(21)
+    pts = rng.uniform(-50, 50, (20_000, 5)).astype(dtype)
+    pts[::97, 1] = np.nan
+    pts[3::101, 2] = np.inf
+    pts[5::89, :3] = 0.0
+    t = as_transform((1.0, -2.0, 0.5, 0.02, -0.01, 0.8))
+    got_xyz, keep, n_nonfinite, n_zero, n_cropped, n_far, first_far = _core.screen_points(
+        pts, bound=48.0, transform=t.tolist(), crop=(2.0, 45.0))
+    xyz = pts[:, :3].astype(np.float64)
+    finite = np.isfinite(xyz).all(axis=1)
+    zero = finite & (xyz == 0).all(axis=1)
+    moved = np.where(finite[:, None], xyz @ t[:3, :3].T + t[:3, 3], xyz)
+    r = np.hypot(moved[:, 0], moved[:, 1])
+    inside = (r >= 2.0) & (r <= 45.0)
+    expect_keep = finite & ~zero & inside
+    far = expect_keep & (np.abs(moved) > 48.0).any(axis=1)
+    np.testing.assert_array_equal(keep, expect_keep)
+    np.testing.assert_allclose(got_xyz, moved[expect_keep].astype(np.float32), rtol=0, atol=1e-5)
+    assert (n_nonfinite, n_zero, n_cropped, n_far) == (int((~finite).sum()), int(zero.sum()),
+                                                      int((finite & ~zero & ~inside).sum()), int(far.sum()))
+    assert n_far > 0 and first_far == int(np.argmax(far))
+    with pytest.raises(ValueError, match="crop"):
+        _core.screen_points(pts, bound=48.0, crop=(5.0, 1.0))
 
 
 @pytest.mark.parametrize(

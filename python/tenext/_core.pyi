@@ -60,6 +60,13 @@ def downsample(
     coords: npt.NDArray[np.int32], stride: int, *, tensor_stride: int = 1
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
 def kernel_offsets(kernel_size: int) -> npt.NDArray[np.int32]: ...
+def screen_points(
+    points: npt.NDArray[np.float32] | npt.NDArray[np.float64],
+    *,
+    bound: float,
+    transform: npt.NDArray[np.float64] | None = None,
+    crop: tuple[float, float] | None = None,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], int, int, int, int, int | None]: ...
 def linear(
     x: npt.NDArray[np.float32],
     weight: npt.NDArray[np.float32],

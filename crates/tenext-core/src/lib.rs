@@ -2,6 +2,8 @@
 //!
 //! The pure-Rust engine under tenext: everything indexed per point or per voxel pair.
 //!
+//! - [`screen_points`]: which points of a scan can be classified (finite, not the origin, in the
+//!   crop, in range), transformed, in one pass;
 //! - [`voxelize`]: points to unique voxel coordinates, the point-to-voxel map and counts;
 //! - [`pack_key`] / [`check_coords`]: the biased 64-bit keys and their documented bounds;
 //! - [`downsample`]: coordinates at a coarser tensor stride and the fine-to-coarse map;
@@ -37,6 +39,7 @@ mod kernel_map;
 mod key;
 mod parallel;
 mod rrt;
+mod screen;
 // The one exception to `deny(unsafe_code)`: calling `#[target_feature]` functions (AVX2 / AVX-512
 // kernels) is `unsafe`, made sound by runtime feature detection there (see simd/mod.rs).
 #[allow(unsafe_code)]
@@ -58,6 +61,7 @@ pub use kernel_map::{
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_linger_us, set_num_threads};
 pub use rrt::{plan_rrt, RrtParams, RrtResult, MAX_PLANNING_EXTENT};
+pub use screen::{screen_points, PointFilter, ScreenedPoints};
 pub use simd::{simd_isa, Isa};
 pub use spatial::{
     disc_free, disc_free_batch, segment_free, segment_free_batch, KdTree, Knn, Support, SupportParams, LEAF_SIZE, SPATIAL_COORD_LIMIT,

@@ -105,3 +105,40 @@ pub fn kernel_offsets<'py>(py: Python<'py>, kernel_size: u32) -> PyResult<Bound<
     }
     rows_to_numpy(py, tenext_core::kernel_offsets(kernel_size))
 }
+
+type ScreenOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>, usize, usize, usize, usize, Option<usize>);
+
+/// Borrows a C-contiguous `(N, C)` array (any `C`) as a flat slice and its row length.
+fn flat_rows<'a, T: numpy::Element>(arr: &'a numpy::PyReadonlyArray2<'_, T>) -> PyResult<(&'a [T], usize)> {
+    use numpy::PyUntypedArrayMethods;
+    let width = arr.shape()[1];
+    let not_c = || pyo3::exceptions::PyValueError::new_err("points must be C-contiguous (use numpy.ascontiguousarray)");
+    if !arr.is_c_contiguous() {
+        return Err(not_c());
+    }
+    Ok((arr.as_slice().map_err(|_| not_c())?, width))
+}
+
+/// Which points of a scan can be classified, transformed (see `tenext_core::screen_points`):
+/// `(xyz float32 (M, 3), keep bool (N,), n_nonfinite, n_zero, n_cropped, n_far, first_far)`.
+#[pyfunction]
+#[pyo3(signature = (points, *, bound, transform = None, crop = None))]
+pub fn screen_points<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    bound: f64,
+    transform: Option<[[f64; 4]; 4]>,
+    crop: Option<(f64, f64)>,
+) -> PyResult<ScreenOut<'py>> {
+    let filter = tenext_core::PointFilter { transform: transform.map(|m| [m[0], m[1], m[2]]), crop, bound };
+    let out = if let Ok(p32) = points.extract::<numpy::PyReadonlyArray2<'py, f32>>() {
+        let (flat, width) = flat_rows(&p32)?;
+        py.detach(|| tenext_core::screen_points(flat, width, &filter))
+    } else {
+        let p64 = extract_2d::<f64>(points, "points", "float32 or float64 (N, 3+)")?;
+        let (flat, width) = flat_rows(&p64)?;
+        py.detach(|| tenext_core::screen_points(flat, width, &filter))
+    };
+    let s = core(out)?;
+    Ok((rows_to_numpy(py, s.xyz)?, vec_to_numpy(py, s.keep), s.n_nonfinite, s.n_zero, s.n_cropped, s.n_far, s.first_far))
+}

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 import tenext
+from tenext import _core
 from tenext.sparse._timing import map_build_seconds
 
 __all__ = ["NoPointsError", "PredictResult", "UNCLASSIFIED", "as_transform", "predict", "predict_scan"]
@@ -180,32 +181,24 @@ def predict_scan(
     if not (math.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size}")
     n = a.shape[0]
-    xyz = a[:, :3].astype(np.float64, copy=True)
-    # Column-wise tests: numpy reduces a short row axis (`.all(axis=1)`) ten times slower.
-    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-    zero = finite & (x == 0.0) & (y == 0.0) & (z == 0.0)
-    if transform is not None:
-        t = as_transform(transform)
-        xyz[finite] = xyz[finite] @ t[:3, :3].T + t[:3, 3]
-    keep = finite & ~zero
-    n_cropped = 0
+    t = None if transform is None else as_transform(transform)
     if crop is not None:
         lo, hi = (float(v) for v in crop)
         if not (0 <= lo < hi) or not math.isfinite(hi):
             raise ValueError(f"crop must be 0 <= min < max < inf, got {lo} {hi}")
-        r = np.hypot(xyz[:, 0], xyz[:, 1])
-        inside = (r >= lo) & (r <= hi)
-        n_cropped = int((keep & ~inside).sum())
-        keep &= inside
-    n_nonfinite, n_zero = int(n - finite.sum()), int(zero.sum())
+        crop = (lo, hi)
+    if a.dtype not in (np.float32, np.float64):
+        a = a.astype(np.float64)
     bound = KEY_RANGE * voxel_size
-    far = keep & ((np.abs(xyz[:, 0]) > bound) | (np.abs(xyz[:, 1]) > bound) | (np.abs(xyz[:, 2]) > bound))
-    if far.any():
-        i = int(np.argmax(far))
-        raise OverflowError(f"{int(far.sum())} points lie beyond +-{bound:.0f} m, the voxel-key range at {voxel_size} m voxels "
-                            f"(first: row {i} = {xyz[i].tolist()}); crop them or check the units and the transform")
-    if not keep.any():
+    # One pass in the core: finite, not at the origin, transformed, in the crop, in key range.
+    pts, keep, n_nonfinite, n_zero, n_cropped, n_far, first_far = _core.screen_points(
+        np.ascontiguousarray(a), bound=bound, transform=None if t is None else t.tolist(), crop=crop)
+    if n_far:
+        p = a[first_far, :3].astype(np.float64)
+        p = p if t is None else t[:3, :3] @ p + t[:3, 3]
+        raise OverflowError(f"{n_far} points lie beyond +-{bound:.0f} m, the voxel-key range at {voxel_size} m voxels "
+                            f"(first: row {first_far} = {p.tolist()}); crop them or check the units and the transform")
+    if not len(pts):
         why = f"{n_nonfinite} non-finite, {n_zero} at (0,0,0), {n_cropped} outside the crop"
         raise NoPointsError(f"no point to classify among {n} ({why})" if n else "the scan is empty")
     times["prepare"] = 1e3 * (time.perf_counter() - t0)
@@ -213,8 +206,7 @@ def predict_scan(
     if model is None:
         model = _shipped_model()
     prob = np.full(n, np.nan, dtype=np.float32)
-    all_kept = bool(keep.all())
-    pts = xyz.astype(np.float32) if all_kept else np.ascontiguousarray(xyz[keep], dtype=np.float32)
+    all_kept = len(pts) == n
     if isinstance(model, torch.nn.Module):
         dev = torch.device(device) if device is not None else next(model.parameters()).device
         if dev.type == "cuda" and not torch.cuda.is_available():
