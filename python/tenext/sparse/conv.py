@@ -23,6 +23,7 @@ built once per map and cached on `MapTensors`. Backend choice, in order:
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -76,9 +77,9 @@ class MapTensors:
     only if the torch backend runs) int64 index tensors.
     """
 
-    pairs_in: np.ndarray
-    """int32 input row of every pair, grouped by offset."""
-    pairs_out: np.ndarray
+    _pairs_in: np.ndarray | None
+    """int32 input row of every pair, grouped by offset (``None`` until `_pairs_fn` makes it)."""
+    _pairs_out: np.ndarray | None
     """int32 output row of every pair."""
     offset_ptr: list[int]
     n_out: int
@@ -91,6 +92,27 @@ class MapTensors:
     _device_idx: dict[str, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
     _sub_of: tuple[MapTensors, list[int]] | None = field(default=None, repr=False)
     """(larger map, its offsets that make up this one): the plan is cut from that map's plan."""
+    _pairs_fn: Callable[[], tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False)
+    """Makes the pairs on first use: a map cut from a larger one needs them only off the fused
+    inference path (the torch backend, gradients by input row), so a forward never copies them."""
+
+    def _pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._pairs_in is None or self._pairs_out is None:
+            if self._pairs_fn is None:
+                raise ValueError("this map has neither pairs nor a way to make them")
+            self._pairs_in, self._pairs_out = self._pairs_fn()
+            self._pairs_fn = None
+        return self._pairs_in, self._pairs_out
+
+    @property
+    def pairs_in(self) -> np.ndarray:
+        """int32 input row of every pair, grouped by offset."""
+        return self._pairs()[0]
+
+    @property
+    def pairs_out(self) -> np.ndarray:
+        """int32 output row of every pair."""
+        return self._pairs()[1]
 
     @classmethod
     def from_map(cls, kmap: KernelMap, n_out: int, n_in: int | None = None) -> MapTensors:
@@ -144,7 +166,7 @@ class MapTensors:
     @property
     def n_pairs(self) -> int:
         """Number of (input, output) pairs."""
-        return int(self.pairs_in.shape[0])
+        return int(self.offset_ptr[-1]) if self.offset_ptr else 0
 
 
 def _gemm_per_offset(rows: torch.Tensor, weight: torch.Tensor, m: MapTensors, transpose: bool) -> torch.Tensor:

@@ -148,8 +148,8 @@ def _sub_kernel(big: MapTensors, big_size: int, size: int) -> MapTensors:
     new_ptr = np.concatenate([[0], np.cumsum(hi - lo)]).tolist()
     active = [(k, new_ptr[k], new_ptr[k + 1]) for k in range(len(rows)) if new_ptr[k + 1] > new_ptr[k]]
     pick = (lambda a: np.concatenate([a[x:y] for x, y in runs])) if runs else (lambda a: a[:0].copy())
-    return MapTensors(pick(big.pairs_in), pick(big.pairs_out), new_ptr, big.n_out, active, big.n_in,
-                      _sub_of=(big, [int(r) for r in rows]))
+    return MapTensors(None, None, new_ptr, big.n_out, active, big.n_in, _sub_of=(big, [int(r) for r in rows]),
+                      _pairs_fn=lambda: (pick(big.pairs_in), pick(big.pairs_out)))
 
 
 def _swapped(down: MapTensors, n_out: int, n_in: int) -> MapTensors:
