@@ -20,6 +20,7 @@ __all__ = [
     "layer_norm",
     "linear",
     "plan_rrt",
+    "screen_points",
     "set_linger_us",
     "set_num_threads",
     "strided_map_from_downsample",
