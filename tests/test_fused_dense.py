@@ -93,6 +93,38 @@ def test_tenext_block_with_the_head_in_its_pass_equals_block_then_head(head_chan
     _close(fused, ref)
 
 
+def test_tenext_block_reads_a_skip_as_a_second_input_without_concatenating() -> None:
+    from tenext.sparse import cat
+
+    block = _randomise(TeNextBlock(96 + 64, 128, kernel_size=3), 7)
+    x = _cloud(6, 96)
+    skip = x.replace(torch.from_numpy(np.random.default_rng(7).normal(0, 2, (len(x), 64)).astype(np.float32)))
+    with torch.no_grad():
+        parts = block._forward_fused(x, more=skip).feats
+        joined = block._forward_fused(cat(x, skip)).feats
+    with torch.enable_grad():
+        ref = block(cat(x, skip)).feats.detach()
+    assert torch.equal(parts, joined)  # the same products in the same order
+    _close(parts, ref)
+    square = _randomise(TeNextBlock(64, 64, kernel_size=3), 8)
+    with torch.no_grad(), pytest.raises(ValueError, match="concatenate first"):
+        square._forward_fused(_cloud(6, 32), more=x.replace(torch.randn(len(x), 32)))
+
+
+def test_core_linear_second_input_equals_the_concatenated_input() -> None:
+    rng = np.random.default_rng(13)
+    a, b = rng.normal(size=(500, 256)).astype(np.float32), rng.normal(size=(500, 128)).astype(np.float32)
+    w = rng.normal(size=(384, 64)).astype(np.float32)
+    g, beta = rng.normal(size=64).astype(np.float32), rng.normal(size=64).astype(np.float32)
+    joined = _core.linear(np.concatenate([a, b], axis=1), w, gamma=g, beta=beta)
+    w_a, w_b = np.ascontiguousarray(w[:256]), np.ascontiguousarray(w[256:])
+    assert np.array_equal(_core.linear(a, w_a, gamma=g, beta=beta, x2=b, weight2=w_b), joined)
+    with pytest.raises(ValueError, match="both x2 and weight2"):
+        _core.linear(a, w[:256].copy(), x2=b)
+    with pytest.raises(ValueError, match="must be"):
+        _core.linear(a, w[:256].copy(), x2=b[:10], weight2=w[256:].copy())
+
+
 def _expand_step_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
     """x (n, 24), weight (24, 96), LayerNorm gamma and beta, residual (n, 96): a TE-NeXt block's expand step."""
     x = rng.normal(size=(n, 24)).astype(np.float32)

@@ -80,6 +80,8 @@ def linear(
     residual: npt.NDArray[np.float32] | None = None,
     head_weight: npt.NDArray[np.float32] | None = None,
     head_bias: npt.NDArray[np.float32] | None = None,
+    x2: npt.NDArray[np.float32] | None = None,
+    weight2: npt.NDArray[np.float32] | None = None,
 ) -> npt.NDArray[np.float32]: ...
 def layer_norm(
     x: npt.NDArray[np.float32],

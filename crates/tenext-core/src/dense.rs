@@ -61,6 +61,17 @@ pub struct Head<'a> {
     pub bias: Option<&'a [f32]>,
 }
 
+/// One input of [`linear_parts`]: rows of `x` (`c_in` values each) and their weight `(c_in, c_out)`.
+#[derive(Debug, Clone, Copy)]
+pub struct LinearPart<'a> {
+    /// `(n_rows, c_in)` row-major.
+    pub x: &'a [f32],
+    /// Columns of `x`.
+    pub c_in: usize,
+    /// `(c_in, c_out)` row-major.
+    pub weight: &'a [f32],
+}
+
 /// `y = x @ weight + bias`, then (if given) `y = norm(y)`, then (if given) `y += residual`, then
 /// (if given) `y = y @ head.weight + head.bias`.
 ///
@@ -82,8 +93,28 @@ pub struct Head<'a> {
 #[allow(clippy::too_many_arguments)]
 pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
               residual: Option<&[f32]>, head: Option<&Head<'_>>) -> Result<Vec<f32>> {
-    check_matrix_len("x", x.len(), n_rows, c_in)?;
-    check_matrix_len("weight", weight.len(), c_in, c_out)?;
+    linear_parts(&[LinearPart { x, c_in, weight }], n_rows, c_out, bias, norm, residual, head)
+}
+
+/// [`linear`] over inputs given in parts: `y = sum_j parts[j].x @ parts[j].weight + bias`, then
+/// the same norm, residual and head. The result is bitwise that of [`linear`] on the parts'
+/// columns concatenated (with their weights stacked): each element adds the same products in the
+/// same order, and the concatenated input is never built (a U-Net's skip connection).
+///
+/// ```
+/// use tenext_core::{linear, linear_parts, LinearPart};
+/// let (a, b) = ([1.0, 2.0], [3.0, -1.0]);          // 2 rows, one column each
+/// let parts = [LinearPart { x: &a, c_in: 1, weight: &[1.0, 0.5] }, LinearPart { x: &b, c_in: 1, weight: &[2.0, 1.0] }];
+/// let joined = linear(&[1.0, 3.0, 2.0, -1.0], 2, 2, &[1.0, 0.5, 2.0, 1.0], 2, None, None, None, None).unwrap();
+/// assert_eq!(linear_parts(&parts, 2, 2, None, None, None, None).unwrap(), joined);
+/// ```
+pub fn linear_parts(parts: &[LinearPart<'_>], n_rows: usize, c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
+                    residual: Option<&[f32]>, head: Option<&Head<'_>>) -> Result<Vec<f32>> {
+    for (j, p) in parts.iter().enumerate() {
+        let (xn, wn) = if j == 0 { ("x".to_string(), "weight".to_string()) } else { (format!("x part {j}"), format!("weight part {j}")) };
+        check_matrix_len(&xn, p.x.len(), n_rows, p.c_in)?;
+        check_matrix_len(&wn, p.weight.len(), p.c_in, c_out)?;
+    }
     let n_mid = rows_times("output", n_rows, c_out)?;
     if let Some(b) = bias {
         check_len("bias", b.len(), c_out)?;
@@ -123,8 +154,11 @@ pub fn linear(x: &[f32], n_rows: usize, c_in: usize, weight: &[f32], c_out: usiz
         if let Some(bias) = bias {
             mid.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
         }
-        // Without a bias the kernel overwrites the rows and never reads the fresh buffer.
-        simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &idx, &idx, r0, mid);
+        // Without a bias the first part overwrites the rows and never reads the fresh buffer;
+        // later parts add onto the partial sums (stored and reloaded exactly).
+        for (j, p) in parts.iter().enumerate() {
+            simd::fma_rows(isa, bias.is_some() || j > 0, p.x, p.c_in, p.weight, c_out, &idx, &idx, r0, mid);
+        }
         let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
         if let Some(nm) = norm {
             simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, mid, &mut vec![0f32; c_out]);
@@ -238,6 +272,48 @@ mod tests {
                 assert_eq!(fused1, two_calls, "head in the same pass vs a second call ({n}, {ci}, {co}) -> {hc}");
                 assert_eq!(fused1, fused3, "thread count changed the head's bits");
             }
+        }
+        crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn parts_equal_their_concatenation_bitwise() {
+        let mut rng = Lcg::new(4);
+        let n = 300;
+        for widths in [vec![256usize, 128], vec![24, 8, 40], vec![64]] {
+            let c_in: usize = widths.iter().sum();
+            let co = 96;
+            let xs: Vec<Vec<f32>> = widths.iter().map(|&c| rand_vec(&mut rng, n * c)).collect();
+            let w = rand_vec(&mut rng, c_in * co);
+            let mut joined = vec![0f32; n * c_in];
+            let mut at = 0;
+            for (x, &c) in xs.iter().zip(&widths) {
+                for r in 0..n {
+                    joined[r * c_in + at..r * c_in + at + c].copy_from_slice(&x[r * c..(r + 1) * c]);
+                }
+                at += c;
+            }
+            let (gamma, beta, res) = (rand_vec(&mut rng, co), rand_vec(&mut rng, co), rand_vec(&mut rng, n * co));
+            let norm = RowNorm { gamma: &gamma, beta: &beta, eps: 1e-5, act: Activation::Gelu };
+            let mut row0 = 0;
+            let parts: Vec<LinearPart<'_>> = xs
+                .iter()
+                .zip(&widths)
+                .map(|(x, &c)| {
+                    let p = LinearPart { x, c_in: c, weight: &w[row0 * co..(row0 + c) * co] };
+                    row0 += c;
+                    p
+                })
+                .collect();
+            for bias in [None, Some(&gamma[..])] {
+                let expect = linear(&joined, n, c_in, &w, co, bias, Some(&norm), Some(&res), None).unwrap();
+                for t in [1, 3] {
+                    crate::set_num_threads(t);
+                    assert_eq!(linear_parts(&parts, n, co, bias, Some(&norm), Some(&res), None).unwrap(), expect, "{widths:?}");
+                }
+            }
+            let bad = [LinearPart { x: &xs[0][1..], c_in: widths[0], weight: parts[0].weight }];
+            assert!(matches!(linear_parts(&bad, n, co, None, None, None, None), Err(Error::InvalidArgument(_))));
         }
         crate::set_num_threads(2);
     }

@@ -52,7 +52,7 @@ mod voxelize;
 pub mod test_utils;
 
 pub use conv::ConvPlan;
-pub use dense::{layer_norm, linear, Activation, Head, RowNorm};
+pub use dense::{layer_norm, linear, linear_parts, Activation, Head, LinearPart, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
 pub use kernel_map::{

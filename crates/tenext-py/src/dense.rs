@@ -50,11 +50,11 @@ fn residual_matrix<'py>(obj: Option<&Bound<'py, PyAny>>, rows: usize, cols: usiz
     Ok(r)
 }
 
-/// `x @ weight (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are given, then
-/// `+ residual`, then `@ head_weight (+ head_bias)` when `head_weight` is given.
+/// `x @ weight (+ x2 @ weight2) (+ bias)`, then LayerNorm + activation when `gamma` and `beta` are
+/// given, then `+ residual`, then `@ head_weight (+ head_bias)` when `head_weight` is given.
 #[pyfunction]
 #[pyo3(signature = (x, weight, *, bias = None, gamma = None, beta = None, eps = 1e-5, act = "identity", residual = None,
-                    head_weight = None, head_bias = None))]
+                    head_weight = None, head_bias = None, x2 = None, weight2 = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn linear<'py>(
     py: Python<'py>,
@@ -68,6 +68,8 @@ pub fn linear<'py>(
     residual: Option<&Bound<'py, PyAny>>,
     head_weight: Option<&Bound<'py, PyAny>>,
     head_bias: Option<&Bound<'py, PyAny>>,
+    x2: Option<&Bound<'py, PyAny>>,
+    weight2: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let act = activation(act)?;
     let xa = extract_2d::<f32>(x, "x", "float32 (N, C_in)")?;
@@ -76,6 +78,21 @@ pub fn linear<'py>(
     let (ws, [wi, co]) = matrix(&wa, "weight")?;
     if wi != ci {
         return Err(PyValueError::new_err(format!("weight has shape ({wi}, {co}), expected ({ci}, C_out) for x with {ci} columns")));
+    }
+    let second = match (x2, weight2) {
+        (Some(x2), Some(w2)) => Some((extract_2d::<f32>(x2, "x2", "float32 (N, C_in2)")?, extract_2d::<f32>(w2, "weight2", "float32 (C_in2, C_out)")?)),
+        (None, None) => None,
+        _ => return Err(PyValueError::new_err("give both x2 and weight2, or neither")),
+    };
+    let mut parts = vec![tenext_core::LinearPart { x: xs, c_in: ci, weight: ws }];
+    if let Some((xa2, wa2)) = &second {
+        let (x2s, [n2, ci2]) = matrix(xa2, "x2")?;
+        let (w2s, [wi2, co2]) = matrix(wa2, "weight2")?;
+        if n2 != n || wi2 != ci2 || co2 != co {
+            return Err(PyValueError::new_err(format!(
+                "x2 ({n2}, {ci2}) and weight2 ({wi2}, {co2}) must be ({n}, C_in2) and (C_in2, {co}) next to x ({n}, {ci}) and weight ({ci}, {co})")));
+        }
+        parts.push(tenext_core::LinearPart { x: x2s, c_in: ci2, weight: w2s });
     }
     let ba = bias.map(|b| vector(b, "bias")).transpose()?;
     let bs = ba.as_ref().map(|b| slice(b, "bias")).transpose()?;
@@ -97,7 +114,7 @@ pub fn linear<'py>(
     let hbs = hba.as_ref().map(|b| slice(b, "head_bias")).transpose()?;
     let head = hw.map(|(weight, [_, c])| tenext_core::Head { weight, c, bias: hbs });
     let cols = head.map_or(co, |h| h.c);
-    let out = core(py.detach(|| tenext_core::linear(xs, n, ci, ws, co, bs, norm.as_ref(), rs, head.as_ref())))?;
+    let out = core(py.detach(|| tenext_core::linear_parts(&parts, n, co, bs, norm.as_ref(), rs, head.as_ref())))?;
     vec_to_numpy_shaped(py, out, [n, cols])
 }
 

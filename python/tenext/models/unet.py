@@ -146,23 +146,29 @@ class SparseUNet(nn.Module):
             skips[h.stride] = h
         for i, (up, stage) in enumerate(zip(self.up, self.decoder, strict=True)):
             h = up(h)
-            if h.stride in self.cfg.skip_strides:
-                h = cat(h, skips[h.stride])
-            if i == len(self.decoder) - 1:
-                return self._last_stage_and_head(stage, h)
-            h = stage(h)
-        return self.head(h)
+            skip = skips[h.stride] if h.stride in self.cfg.skip_strides else None
+            h = self._decoder_stage(stage, h, skip, self.head if i == len(self.decoder) - 1 else None)
+        return h
 
-    def _last_stage_and_head(self, stage: nn.Sequential, h: SparseTensor) -> SparseTensor:
-        """The last decoder stage, then the head; under inference a last TE-NeXt block and the head share one pass.
+    def _decoder_stage(self, stage: nn.Sequential, h: SparseTensor, skip: SparseTensor | None,
+                       head: nn.Module | None) -> SparseTensor:
+        """One decoder stage on ``cat(h, skip)`` (or ``h``), then ``head`` if given.
 
-        The block's widest tensor (its output, at full resolution) then never leaves the cache: only
-        the logits are written.
+        Under inference two of its steps share passes: a TE-NeXt block with a projection shortcut
+        reads ``h`` and the skip as two inputs of its Linears (the concatenation is never built),
+        and a last TE-NeXt block applies a Linear head in its own last pass (its full-resolution
+        output never leaves the cache: only the logits are written).
         """
         blocks = list(stage)
-        for block in blocks[:-1]:
-            h = block(h)
-        last = blocks[-1] if blocks else None
-        if isinstance(last, TeNextBlock) and isinstance(self.head, tn.Linear) and last._fusable(h):
-            return last._forward_fused(h, head=self.head)
-        return self.head(h if last is None else last(h))
+        for j, block in enumerate(blocks):
+            fused = isinstance(block, TeNextBlock) and block._fusable(h)
+            if skip is not None and not (fused and block.shortcut is not None):
+                h, skip = cat(h, skip), None
+            fused_head = head if fused and j == len(blocks) - 1 and isinstance(head, tn.Linear) else None
+            h = block._forward_fused(h, head=fused_head, more=skip) if fused else block(h)
+            skip = None
+            if fused_head is not None:
+                return h
+        if skip is not None:
+            h = cat(h, skip)
+        return h if head is None else head(h)

@@ -51,14 +51,23 @@ def transposed_weight(lin: nn.Linear) -> torch.Tensor:
 
 
 def linear(feats: torch.Tensor, lin: nn.Linear, norm: nn.LayerNorm | None = None, act: str = "identity",
-           residual: torch.Tensor | None = None, head: nn.Linear | None = None) -> torch.Tensor:
+           residual: torch.Tensor | None = None, head: nn.Linear | None = None,
+           more: torch.Tensor | None = None) -> torch.Tensor:
     """``act(norm(lin(feats))) + residual`` in one core pass (call only where `use_fast_path` holds).
 
     With ``head``, that result goes through the head Linear in the same pass and only the head's
-    output is returned (the wide intermediate is never written out).
+    output is returned (the wide intermediate is never written out). With ``more``, the Linear's
+    input is ``[feats, more]`` concatenated along the channels, without building it.
     """
     params = None if norm is None else norm_params(norm)
     if norm is not None and params is None:
         raise ValueError("the fused path needs a LayerNorm over the channel dimension")
     head_args = None if head is None else (transposed_weight(head), head.bias)
-    return ops.fused_linear(feats, transposed_weight(lin), lin.bias, norm=params, act=act, residual=residual, head=head_args)
+    weight_t = transposed_weight(lin)
+    second = None
+    if more is not None:
+        split = feats.shape[1]
+        if split + more.shape[1] != weight_t.shape[0]:
+            raise ValueError(f"{lin} takes {weight_t.shape[0]} input channels, got {split} + {more.shape[1]}")
+        weight_t, second = weight_t[:split], (more, weight_t[split:])
+    return ops.fused_linear(feats, weight_t, lin.bias, norm=params, act=act, residual=residual, head=head_args, second=second)

@@ -340,17 +340,22 @@ def fused_conv_backward_weight(plan: _core.ConvPlan, feats: torch.Tensor, grad_o
 def fused_linear(feats: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor | None = None, *,
                  norm: tuple[torch.Tensor, torch.Tensor, float] | None = None, act: str = "identity",
                  residual: torch.Tensor | None = None,
-                 head: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> torch.Tensor:
+                 head: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+                 second: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """``feats @ weight_t (+ bias)``, then ``act(LayerNorm)`` with ``norm = (gamma, beta, eps)``, then ``+ residual``.
 
     One pass in the Rust core (float32, no gradient); ``weight_t`` is ``(C_in, C_out)``. With
     ``head = (head_weight_t, head_bias)`` (``(C_out, C_head)``, bias optional) the result is then
     multiplied by the head in the same pass, and only the ``(N, C_head)`` product is returned.
+    With ``second = (feats2, weight2_t)``, ``feats2 @ weight2_t`` is added before the bias: bitwise
+    the product of the two inputs' columns concatenated, without building that concatenation.
     """
     gamma, beta, eps = norm if norm is not None else (None, None, 1e-5)
     extra = {}
     if head is not None:
         extra = {"head_weight": _f32_numpy(head[0]), "head_bias": None if head[1] is None else _f32_numpy(head[1])}
+    if second is not None:
+        extra.update(x2=_f32_numpy(second[0]), weight2=_f32_numpy(second[1]))
     return torch.from_numpy(_core.linear(
         _f32_numpy(feats), _f32_numpy(weight_t),
         bias=None if bias is None else _f32_numpy(bias),
