@@ -194,8 +194,7 @@ impl Blocked {
                 simd::fma_rows(isa, true, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
             }
             if let Some(nm) = norm {
-                let mut scratch = vec![0f32; cb];
-                simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block, &mut scratch);
+                simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block);
             }
         });
         out

@@ -161,7 +161,7 @@ pub fn linear_parts(parts: &[LinearPart<'_>], n_rows: usize, c_out: usize, bias:
         }
         let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
         if let Some(nm) = norm {
-            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, mid, &mut vec![0f32; c_out]);
+            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, mid);
         } else if let Some(r) = res {
             mid.iter_mut().zip(r).for_each(|(o, &v)| *o += v);
         }
@@ -199,7 +199,7 @@ pub fn layer_norm(x: &[f32], n_rows: usize, c: usize, norm: &RowNorm<'_>, residu
     parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c, |b, block| {
         let (lo, hi) = (b * BLOCK_ROWS * c, b * BLOCK_ROWS * c + block.len());
         let res = residual.map(|r| &r[lo..hi]);
-        simd::norm_act_rows(isa, norm.act, Some(&x[lo..hi]), c, norm.gamma, norm.beta, norm.eps, res, block, &mut []);
+        simd::norm_act_rows(isa, norm.act, Some(&x[lo..hi]), c, norm.gamma, norm.beta, norm.eps, res, block);
     });
     Ok(out)
 }

@@ -280,39 +280,51 @@ pub(super) fn gelu(x: f32) -> f32 {
 
 /// Per row of `c` values: `out = act((row - mean) / sqrt(var + eps) * gamma + beta) + residual`,
 /// with the biased variance (as `torch.nn.LayerNorm`). Rows come from `inp` or, when `inp` is
-/// `None`, from `out` itself (normalised in place through `scratch`, `c` values).
+/// `None`, from `out` itself (normalised in place).
 #[inline(always)]
 pub(super) fn norm_act_rows<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32, residual: Option<&[f32]>,
-                                          out: &mut [f32], scratch: &mut [f32]) {
+                                          out: &mut [f32]) {
     if c == 0 {
         return;
     }
     let inv_c = 1.0 / c as f32;
+    let (gamma, beta) = (&gamma[..c], &beta[..c]);
+    let y_of = |v: f32, mean: f32, rstd: f32, g: f32, b: f32| {
+        let y = ((v - mean) * rstd).mul_add(g, b);
+        match ACT {
+            ACT_RELU => {
+                if y < 0.0 {
+                    0.0
+                } else {
+                    y
+                }
+            }
+            ACT_GELU => gelu(y),
+            _ => y,
+        }
+    };
     for (r, row_out) in out.chunks_exact_mut(c).enumerate() {
+        // In place, each element is read before it is written: no copy of the row (a copy into a
+        // scratch row stalled the vector loads that read it back, about 100 cycles a row).
         let row: &[f32] = match inp {
             Some(x) => &x[r * c..(r + 1) * c],
-            None => {
-                scratch[..c].copy_from_slice(row_out);
-                &scratch[..c]
-            }
+            None => row_out,
         };
         let mean = lane_sum(row, |v| v) * inv_c;
         let var = lane_sum(row, |v| (v - mean) * (v - mean)) * inv_c;
         let rstd = 1.0 / (var + eps).sqrt();
-        // zipped iterators of equal length: no bounds checks, so the loop vectorises
-        for ((o, &v), (&g, &b)) in row_out.iter_mut().zip(row).zip(gamma[..c].iter().zip(&beta[..c])) {
-            let y = ((v - mean) * rstd).mul_add(g, b);
-            *o = match ACT {
-                ACT_RELU => {
-                    if y < 0.0 {
-                        0.0
-                    } else {
-                        y
-                    }
+        // zipped iterators of equal length: no bounds checks, so the loops vectorise
+        match inp {
+            Some(x) => {
+                for ((o, &v), (&g, &b)) in row_out.iter_mut().zip(&x[r * c..(r + 1) * c]).zip(gamma.iter().zip(beta)) {
+                    *o = y_of(v, mean, rstd, g, b);
                 }
-                ACT_GELU => gelu(y),
-                _ => y,
-            };
+            }
+            None => {
+                for (o, (&g, &b)) in row_out.iter_mut().zip(gamma.iter().zip(beta)) {
+                    *o = y_of(*o, mean, rstd, g, b);
+                }
+            }
         }
         if let Some(res) = residual {
             for (o, &v) in row_out.iter_mut().zip(&res[r * c..(r + 1) * c]) {

@@ -128,16 +128,16 @@ pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize,
 }
 
 /// Row-wise LayerNorm, activation and residual add (see `kernels::norm_act_rows`): rows from `inp`,
-/// or from `out` in place when `inp` is `None` (`scratch` holds one row).
+/// or from `out` in place when `inp` is `None`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn norm_act_rows(isa: Isa, act: Activation, inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
-                            residual: Option<&[f32]>, out: &mut [f32], scratch: &mut [f32]) {
+                            residual: Option<&[f32]>, out: &mut [f32]) {
     macro_rules! run {
         ($m:ident :: $f:ident) => {
             match act {
-                Activation::Identity => $m::$f::<{ kernels::ACT_IDENTITY }>(inp, c, gamma, beta, eps, residual, out, scratch),
-                Activation::Relu => $m::$f::<{ kernels::ACT_RELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
-                Activation::Gelu => $m::$f::<{ kernels::ACT_GELU }>(inp, c, gamma, beta, eps, residual, out, scratch),
+                Activation::Identity => $m::$f::<{ kernels::ACT_IDENTITY }>(inp, c, gamma, beta, eps, residual, out),
+                Activation::Relu => $m::$f::<{ kernels::ACT_RELU }>(inp, c, gamma, beta, eps, residual, out),
+                Activation::Gelu => $m::$f::<{ kernels::ACT_GELU }>(inp, c, gamma, beta, eps, residual, out),
             }
         };
     }
@@ -179,15 +179,14 @@ mod tests {
             let res = rand_vec(&mut rng, n * c);
             for act in [Activation::Identity, Activation::Relu, Activation::Gelu] {
                 for residual in [None, Some(&res[..])] {
-                    let mut scratch = vec![0f32; c];
                     let mut expect = vec![0f32; n * c];
-                    norm_act_rows(Isa::Scalar, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut expect, &mut scratch);
+                    norm_act_rows(Isa::Scalar, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut expect);
                     for isa in all_isas() {
                         let mut got = vec![0f32; n * c];
-                        norm_act_rows(isa, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut got, &mut scratch);
+                        norm_act_rows(isa, act, Some(&x), c, &gamma, &beta, 1e-5, residual, &mut got);
                         assert_eq!(got, expect, "{isa:?} {act:?} c {c}");
                         let mut inplace = x.clone();
-                        norm_act_rows(isa, act, None, c, &gamma, &beta, 1e-5, residual, &mut inplace, &mut scratch);
+                        norm_act_rows(isa, act, None, c, &gamma, &beta, 1e-5, residual, &mut inplace);
                         assert_eq!(inplace, expect, "in place {isa:?} {act:?} c {c}");
                     }
                     for r in 0..n {
@@ -304,3 +303,4 @@ mod tests {
         }
     }
 }
+

@@ -42,8 +42,8 @@ pub(super) unsafe fn outer_acc_avx2(x: &[f32], cin: usize, g: &[f32], cout: usiz
 #[target_feature(enable = "avx512f,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn norm_act_rows_avx512<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
-                                                        residual: Option<&[f32]>, out: &mut [f32], scratch: &mut [f32]) {
-    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out, scratch)
+                                                        residual: Option<&[f32]>, out: &mut [f32]) {
+    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out)
 }
 
 /// # Safety
@@ -51,6 +51,6 @@ pub(super) unsafe fn norm_act_rows_avx512<const ACT: u8>(inp: Option<&[f32]>, c:
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn norm_act_rows_avx2<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
-                                                      residual: Option<&[f32]>, out: &mut [f32], scratch: &mut [f32]) {
-    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out, scratch)
+                                                      residual: Option<&[f32]>, out: &mut [f32]) {
+    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out)
 }
