@@ -275,6 +275,9 @@ def sparse_conv(feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> tor
     if feats.dtype != weight.dtype:
         raise ValueError(f"feats dtype {feats.dtype} differs from weight dtype {weight.dtype}")
     if _use_fused(feats, weight):
+        if not torch.is_grad_enabled():
+            # nothing to record for autograd: call the kernel, not Function.apply's machinery
+            return _ops.fused_conv_forward(m.plan(int(feats.shape[0])), feats, weight)
         return _FusedConv.apply(feats, weight, m)
     return _GatherGemmScatter.apply(feats, weight, m)
 
