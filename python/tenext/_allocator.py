@@ -73,18 +73,6 @@ def _thp_mode() -> str:
     return text[text.find("[") + 1:text.find("]")] if "[" in text else ""
 
 
-def huge_page_heap_bytes() -> int:
-    """Bytes of this process's anonymous memory currently in transparent huge pages (0 if unknown)."""
-    try:
-        with open("/proc/self/smaps_rollup") as f:
-            for line in f:
-                if line.startswith("AnonHugePages:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
-
-
 def _heap_huge_pages(libc) -> bool:  # noqa: ANN001
     """Grow the heap by untouched address space and mark it ``MADV_HUGEPAGE`` (see the module docs)."""
     import ctypes

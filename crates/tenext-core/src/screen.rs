@@ -24,8 +24,8 @@ pub struct PointFilter {
     pub bound: f64,
 }
 
-/// The result of [`screen_points`].
-#[derive(Debug, Clone, PartialEq)]
+/// The result of [`screen_points`] (and of each task's range of rows, merged in order).
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct ScreenedPoints {
     /// The kept points, transformed, as float32 `[x, y, z]` rows in input order.
     pub xyz: Vec<[f32; 3]>,
@@ -45,17 +45,6 @@ pub struct ScreenedPoints {
 
 /// Rows per task: the work per point is a few operations, so tasks are long.
 const CHUNK_ROWS: usize = 1 << 16;
-
-#[derive(Default)]
-struct Piece {
-    xyz: Vec<[f32; 3]>,
-    keep: Vec<bool>,
-    n_nonfinite: usize,
-    n_zero: usize,
-    n_cropped: usize,
-    n_far: usize,
-    first_far: Option<usize>,
-}
 
 /// Screens `points` (rows of `row_len >= 3` values, the first three x, y, z; extra columns such as
 /// intensity are ignored), in that order: non-finite rows and rows at exactly the origin are
@@ -89,7 +78,7 @@ pub fn screen_points<T: Scalar>(points: &[T], row_len: usize, filter: &PointFilt
     let n = points.len() / row_len;
     let pieces = parallel::map_tasks(n.div_ceil(CHUNK_ROWS), |t| {
         let rows = t * CHUNK_ROWS..((t + 1) * CHUNK_ROWS).min(n);
-        let mut p = Piece { keep: Vec::with_capacity(rows.len()), xyz: Vec::with_capacity(rows.len()), ..Piece::default() };
+        let mut p = ScreenedPoints { keep: Vec::with_capacity(rows.len()), xyz: Vec::with_capacity(rows.len()), ..ScreenedPoints::default() };
         for i in rows {
             let row = &points[i * row_len..i * row_len + 3];
             let v = [row[0].to_f64(), row[1].to_f64(), row[2].to_f64()];
@@ -101,11 +90,7 @@ pub fn screen_points<T: Scalar>(points: &[T], row_len: usize, filter: &PointFilt
     let mut out = ScreenedPoints {
         xyz: Vec::with_capacity(pieces.iter().map(|p| p.xyz.len()).sum()),
         keep: Vec::with_capacity(n),
-        n_nonfinite: 0,
-        n_zero: 0,
-        n_cropped: 0,
-        n_far: 0,
-        first_far: None,
+        ..ScreenedPoints::default()
     };
     for p in pieces {
         out.xyz.extend_from_slice(&p.xyz);
@@ -121,7 +106,7 @@ pub fn screen_points<T: Scalar>(points: &[T], row_len: usize, filter: &PointFilt
 
 /// Screens one point, counting it in `p` and pushing it to `p.xyz` when kept.
 #[inline]
-fn screen_one(v: [f64; 3], filter: &PointFilter, row: usize, p: &mut Piece) -> bool {
+fn screen_one(v: [f64; 3], filter: &PointFilter, row: usize, p: &mut ScreenedPoints) -> bool {
     if !v.iter().all(|c| c.is_finite()) {
         p.n_nonfinite += 1;
         return false;

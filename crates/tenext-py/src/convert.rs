@@ -72,8 +72,8 @@ pub fn weight_3d<'a>(arr: &'a numpy::PyReadonlyArray3<'_, f32>, name: &str) -> P
     Ok((flat, shape))
 }
 
-/// Borrows a C-contiguous `(N, C)` float32 array as a flat slice and its shape.
-pub fn matrix<'a>(arr: &'a PyReadonlyArray2<'_, f32>, name: &str) -> PyResult<(&'a [f32], [usize; 2])> {
+/// Borrows a C-contiguous `(N, C)` array as a flat slice and its shape.
+pub fn matrix<'a, T: numpy::Element>(arr: &'a PyReadonlyArray2<'_, T>, name: &str) -> PyResult<(&'a [T], [usize; 2])> {
     let s = arr.shape();
     let shape = [s[0], s[1]];
     // `as_slice` also accepts F-contiguous arrays, which would be read in the wrong order.

@@ -3,7 +3,7 @@
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 
-use crate::convert::{extract_1d, extract_2d, rows, rows_to_numpy, slice, vec_to_numpy};
+use crate::convert::{extract_1d, extract_2d, matrix, rows, rows_to_numpy, slice, vec_to_numpy};
 use crate::error::{core, PyResult};
 use tenext_core::{KernelMapParams, VoxelizeParams};
 
@@ -108,17 +108,6 @@ pub fn kernel_offsets<'py>(py: Python<'py>, kernel_size: u32) -> PyResult<Bound<
 
 type ScreenOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>, usize, usize, usize, usize, Option<usize>);
 
-/// Borrows a C-contiguous `(N, C)` array (any `C`) as a flat slice and its row length.
-fn flat_rows<'a, T: numpy::Element>(arr: &'a numpy::PyReadonlyArray2<'_, T>) -> PyResult<(&'a [T], usize)> {
-    use numpy::PyUntypedArrayMethods;
-    let width = arr.shape()[1];
-    let not_c = || pyo3::exceptions::PyValueError::new_err("points must be C-contiguous (use numpy.ascontiguousarray)");
-    if !arr.is_c_contiguous() {
-        return Err(not_c());
-    }
-    Ok((arr.as_slice().map_err(|_| not_c())?, width))
-}
-
 /// Which points of a scan can be classified, transformed (see `tenext_core::screen_points`):
 /// `(xyz float32 (M, 3), keep bool (N,), n_nonfinite, n_zero, n_cropped, n_far, first_far)`.
 #[pyfunction]
@@ -132,11 +121,11 @@ pub fn screen_points<'py>(
 ) -> PyResult<ScreenOut<'py>> {
     let filter = tenext_core::PointFilter { transform: transform.map(|m| [m[0], m[1], m[2]]), crop, bound };
     let out = if let Ok(p32) = points.extract::<numpy::PyReadonlyArray2<'py, f32>>() {
-        let (flat, width) = flat_rows(&p32)?;
+        let (flat, [_, width]) = matrix(&p32, "points")?;
         py.detach(|| tenext_core::screen_points(flat, width, &filter))
     } else {
         let p64 = extract_2d::<f64>(points, "points", "float32 or float64 (N, 3+)")?;
-        let (flat, width) = flat_rows(&p64)?;
+        let (flat, [_, width]) = matrix(&p64, "points")?;
         py.detach(|| tenext_core::screen_points(flat, width, &filter))
     };
     let s = core(out)?;
