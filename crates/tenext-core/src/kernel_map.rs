@@ -472,10 +472,8 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     let mut out_idx = vec![0i32; total];
     let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
     let pieces: Vec<_> = split_lengths(&mut in_idx, &lens).into_iter().zip(split_lengths(&mut out_idx, &lens)).collect();
-    let o_bits = 64 - (n_sites as u64).leading_zeros();
     parallel::for_each_owned(pieces, |t, (ins, outs)| {
-        let mut words = Vec::new();
-        let mut scratch = Vec::new();
+        let mut ranks = RowRanks::default();
         let mut at = 0;
         for k in bounds[t]..bounds[t + 1] {
             let n = len_of(k);
@@ -484,9 +482,9 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
             // (sorted output position, sorted input position) of every pair, ascending output.
             let split = |w: &u64| ((w >> 32) as usize, (w & 0xFFFF_FFFF) as usize);
             match source(k) {
-                None => write_pairs((0..n_sites).map(|j| (j, j)), input, output, o_bits, ins, outs, &mut words, &mut scratch),
+                None => write_pairs((0..n_sites).map(|j| (j, j)), input, output, ins, outs, &mut ranks),
                 Some((l, false)) => {
-                    write_pairs(lists.iter().flat_map(|t| t[l].iter()).map(split), input, output, o_bits, ins, outs, &mut words, &mut scratch)
+                    write_pairs(lists.iter().flat_map(|t| t[l].iter()).map(split), input, output, ins, outs, &mut ranks)
                 }
                 Some((l, true)) => write_pairs(
                     lists.iter().flat_map(|t| t[l].iter()).map(|w| {
@@ -495,11 +493,9 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
                     }),
                     input,
                     output,
-                    o_bits,
                     ins,
                     outs,
-                    &mut words,
-                    &mut scratch,
+                    &mut ranks,
                 ),
             }
         }
@@ -507,62 +503,52 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     Ok((in_idx, out_idx, offset_ptr))
 }
 
+/// Scratch of [`write_pairs`] when the caller's output rows are not in sorted order: one bit per
+/// caller output row (the rows one offset pairs), and the number of set bits before each 64-row word.
+#[derive(Default)]
+struct RowRanks {
+    bits: Vec<u64>,
+    before: Vec<u32>,
+}
+
 /// Writes one offset's pairs (sorted output position, sorted input position), given in ascending
 /// output position, as caller rows in ascending caller output row.
-#[allow(clippy::too_many_arguments)]
+///
+/// An offset pairs each output at most once, so a pair's place in caller order is the number of
+/// paired caller rows below its own: the rows are marked in a bit set, and the place of row `r`
+/// is the bits set before its word plus those below it within the word. Two passes over the pairs
+/// and one over `n_out / 64` words, where sorting by caller row took two radix passes.
 #[inline]
 fn write_pairs(
-    pairs: impl Iterator<Item = (usize, usize)>,
+    pairs: impl Iterator<Item = (usize, usize)> + Clone,
     input: &SortedSet,
     output: &SortedSet,
-    o_bits: u32,
     ins: &mut [i32],
     outs: &mut [i32],
-    words: &mut Vec<u64>,
-    scratch: &mut Vec<u64>,
+    ranks: &mut RowRanks,
 ) {
-    if output.perm.is_none() {
+    let Some(perm) = output.perm.as_deref() else {
         for ((i, o), (so, si)) in ins.iter_mut().zip(outs.iter_mut()).zip(pairs) {
             *i = input.row(si);
             *o = so as i32;
         }
         return;
+    };
+    let n_words = perm.len().div_ceil(64);
+    ranks.bits.clear();
+    ranks.bits.resize(n_words, 0);
+    for (so, _) in pairs.clone() {
+        let r = perm[so] as usize;
+        ranks.bits[r >> 6] |= 1 << (r & 63);
     }
-    words.clear();
-    words.extend(pairs.map(|(so, si)| (output.row(so) as u64) << 32 | input.row(si) as u64));
-    sort_by_high_bits(words, scratch, o_bits);
-    for ((i, o), &w) in ins.iter_mut().zip(outs.iter_mut()).zip(words.iter()) {
-        *i = w as u32 as i32;
-        *o = (w >> 32) as i32;
-    }
-}
-
-/// Sorts words by their bits `32..32 + bits` (LSD radix with digits of <= 10 bits; the high
-/// halves are distinct, so stability does not matter and small inputs use a comparison sort).
-fn sort_by_high_bits(words: &mut Vec<u64>, scratch: &mut Vec<u64>, bits: u32) {
-    if words.len() < 256 {
-        words.sort_unstable();
-        return;
-    }
-    scratch.clear();
-    scratch.resize(words.len(), 0);
-    let width = bits.div_ceil(bits.div_ceil(10).max(1)).max(1);
-    let mask = (1u64 << width) - 1;
-    let mut shift = 32;
-    while shift < 32 + bits {
-        let mut count = [0u32; 1 << 10];
-        words.iter().for_each(|&w| count[((w >> shift) & mask) as usize & 1023] += 1);
-        let mut sum = 0;
-        for c in count.iter_mut().take(1 << width) {
-            (*c, sum) = (sum, sum + *c);
-        }
-        for &w in words.iter() {
-            let b = ((w >> shift) & mask) as usize & 1023;
-            scratch[count[b] as usize] = w;
-            count[b] += 1;
-        }
-        std::mem::swap(words, scratch);
-        shift += width;
+    ranks.before.clear();
+    ranks.before.extend(ranks.bits.iter().scan(0u32, |sum, &w| Some(std::mem::replace(sum, *sum + w.count_ones()))));
+    for (so, si) in pairs {
+        let r = perm[so] as usize;
+        let below = ranks.bits[r >> 6] & !(u64::MAX << (r & 63));
+        let at = (ranks.before[r >> 6] + below.count_ones()) as usize;
+        ins[at] = input.row(si);
+        outs[at] = r as i32;
     }
 }
 
@@ -678,6 +664,13 @@ mod tests {
         assert_eq!(one, two);
         assert_eq!(one, three);
         assert_eq!(one, brute(&c, &c, KernelMapParams::new(3)));
+        // shuffled rows: every offset's pairs are placed in caller order through the row ranks
+        let mut shuffled = c.clone();
+        let mut rng = Lcg::new(21);
+        for i in (1..shuffled.len()).rev() {
+            shuffled.swap(i, rng.next() as usize % (i + 1));
+        }
+        assert_eq!(kernel_map(&shuffled, &shuffled, 3).unwrap(), brute(&shuffled, &shuffled, KernelMapParams::new(3)));
     }
 
     #[test]
