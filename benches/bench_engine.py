@@ -21,6 +21,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,15 +44,43 @@ torch matmul (11.2-11.6 ms), none gives 14.4 ms."""
 
 def timeit(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
     """Median wall time of ``fn`` in milliseconds, each call started after `SETTLE_S` of quiet."""
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(repeats):
-        time.sleep(SETTLE_S)
-        t = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(samples)
+    return interleaved({"fn": Timed(fn, repeats)}, warmup)["fn"]
+
+
+@dataclass
+class Timed:
+    """One candidate of `interleaved`: the call, how many timed runs, and the torch thread count it
+    runs at (set before each call, outside the timed region; spconv's CPU path needs 1)."""
+
+    fn: Callable[[], object]
+    repeats: int
+    torch_threads: int = THREADS
+
+
+def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, float]:
+    """Median wall time (ms) of each candidate, their runs interleaved round-robin.
+
+    The shared VM's speed drifts by tens of percent between minutes, so timing one engine's runs
+    and then the other's puts the drift into the ratio. Interleaved, each ratio compares runs of
+    the same moments. A candidate with fewer repeats runs in evenly spread rounds.
+    """
+    for c in candidates.values():
+        torch.set_num_threads(c.torch_threads)
+        for _ in range(warmup):
+            c.fn()
+    rounds = max(c.repeats for c in candidates.values())
+    samples: dict[str, list[float]] = {name: [] for name in candidates}
+    for r in range(rounds):
+        for name, c in candidates.items():
+            if (r + 1) * c.repeats // rounds == r * c.repeats // rounds:
+                continue  # not this candidate's round
+            torch.set_num_threads(c.torch_threads)
+            time.sleep(SETTLE_S)
+            t = time.perf_counter()
+            c.fn()
+            samples[name].append(time.perf_counter() - t)
+    torch.set_num_threads(THREADS)
+    return {name: 1e3 * statistics.median(v) for name, v in samples.items()}
 
 
 def fmt_ms(v: float | None) -> str:
@@ -174,10 +203,8 @@ def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
     for name, pts in scans.items():
         pts64 = pts.astype(np.float64)
         for v in (0.05, 0.2):
-            ours = timeit(lambda: tenext.ops.voxelize(pts, v), reps)
             n_vox = tenext.ops.voxelize(pts, v)[0].shape[0]
-            npy = timeit(lambda: numpy_voxelize(pts, v), reps)
-            spc = o3t = None
+            cands = {"ours": Timed(lambda: tenext.ops.voxelize(pts, v), reps), "numpy": Timed(lambda: numpy_voxelize(pts, v), reps)}
             if sp is not None:
                 from spconv.pytorch.utils import PointToVoxel
 
@@ -186,13 +213,16 @@ def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
                                    max_num_voxels=pts.shape[0], max_num_points_per_voxel=1)
                 pc = torch.from_numpy(pts)
                 try:
-                    spc = timeit(lambda: gen.generate_voxel_with_id(pc), reps)
+                    gen.generate_voxel_with_id(pc)
+                    cands["spconv"] = Timed(lambda: gen.generate_voxel_with_id(pc), reps)
                 except Exception as e:  # noqa: BLE001
                     print(f"# spconv PointToVoxel failed at {v} m: {e}")
             if o3d is not None:
                 pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts64))
                 lo, hi = pcd.get_min_bound() - v, pcd.get_max_bound() + v
-                o3t = timeit(lambda: pcd.voxel_down_sample_and_trace(v, lo, hi, False), max(3, reps // 3), warmup=1)
+                cands["open3d"] = Timed(lambda: pcd.voxel_down_sample_and_trace(v, lo, hi, False), max(3, reps // 3))
+            times = interleaved(cands)
+            ours, npy, spc, o3t = times["ours"], times["numpy"], times.get("spconv"), times.get("open3d")
             rows.append([name, f"{v}", f"{pts.shape[0]:,}", f"{n_vox:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc), fmt_ms(o3t),
                          fmt_ratio(npy, ours), fmt_ratio(spc, ours), fmt_ratio(o3t, ours)])
     table("voxelize with inverse map (ms, median)",
@@ -218,7 +248,6 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
             coarse, _ = tenext.ops.downsample(c, 2)
             cases = [("subm k=3", c, c, 3), ("subm k=7", c, c, 7), ("k=2 s=2", c, coarse, 2)]
             for label, a, b, k in cases:
-                ours = timeit(lambda: tenext_map_for_conv(a, b, k), reps)
                 ref = tenext.ops.kernel_map(a, b, k)
                 pairs = len(ref)
                 ni, no, nptr = numpy_kernel_map(a, b, k)
@@ -226,8 +255,9 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                 if not same:
                     print(f"# WARNING: the numpy map differs from tenext's ({name}, {v} m, {label})")
                 slow = k == 7 and c.shape[0] > 60_000
-                npy = timeit(lambda: numpy_kernel_map(a, b, k), max(3, reps // 3) if slow else reps, warmup=1)
-                spc = None
+                peer_reps = max(3, reps // 3) if slow else reps
+                cands = {"ours": Timed(lambda: tenext_map_for_conv(a, b, k), reps),
+                         "numpy": Timed(lambda: numpy_kernel_map(a, b, k), peer_reps)}
                 if sp is not None:
                     from spconv.core import ConvAlgo
                     from spconv.pytorch import ops as spops
@@ -235,13 +265,19 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                     idx, shape = spconv_grid(a)
                     subm = label.startswith("subm")
                     stride, pad = ([1] * 3, [k // 2] * 3) if subm else ([2] * 3, [0] * 3)
+
+                    def spconv_map(idx=idx, shape=shape, subm=subm, stride=stride, pad=pad, k=k) -> object:
+                        return spops.get_indice_pairs(idx, 1, shape, ConvAlgo.Native, [k] * 3, stride, pad, [1] * 3, [0] * 3, subm=subm)
+
                     torch.set_num_threads(1)
                     try:
-                        spc = timeit(lambda: spops.get_indice_pairs(idx, 1, shape, ConvAlgo.Native, [k] * 3, stride, pad, [1] * 3,
-                                                                    [0] * 3, subm=subm), max(3, reps // 3) if slow else reps, warmup=1)
+                        spconv_map()
+                        cands["spconv"] = Timed(spconv_map, peer_reps, torch_threads=1)
                     except Exception as e:  # noqa: BLE001
                         print(f"# spconv get_indice_pairs failed ({label}): {e}")
                     torch.set_num_threads(THREADS)
+                times = interleaved(cands, warmup=1)
+                ours, npy, spc = times["ours"], times["numpy"], times.get("spconv")
                 rows.append([name, f"{v}", label, f"{a.shape[0]:,}", f"{pairs:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc),
                              fmt_ratio(npy, ours), fmt_ratio(spc, ours)])
     table("kernel maps from shuffled int32 coords (ms, median; tenext includes the conv's map conversion)",
@@ -258,8 +294,10 @@ def bench_size_sweep(scans: dict[str, np.ndarray], reps: int) -> None:
         c = np.ascontiguousarray(np.concatenate(tiles)[np.random.default_rng(n).permutation(copies * base.shape[0])[:n]])
         for k in (3, 7):
             r = 3 if n >= 1_000_000 else reps
-            ours = timeit(lambda: tenext_map_for_conv(c, c, k), r, warmup=1)
-            npy = timeit(lambda: numpy_kernel_map(c, c, k), 1 if n >= 1_000_000 and k == 7 else min(r, 3), warmup=0)
+            npy_reps = 1 if n >= 1_000_000 and k == 7 else min(r, 3)
+            times = interleaved({"ours": Timed(lambda: tenext_map_for_conv(c, c, k), r),
+                                 "numpy": Timed(lambda: numpy_kernel_map(c, c, k), npy_reps)}, warmup=0)
+            ours, npy = times["ours"], times["numpy"]
             rows.append([f"{n:,}", f"{k}", fmt_ms(ours), fmt_ms(npy), fmt_ratio(npy, ours)])
     table("submanifold kernel map vs numpy by size (ms, median)", ["voxels", "k", "tenext", "numpy", "vs numpy"], rows)
 
@@ -291,8 +329,6 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                 y_ours = sparse_conv(x, w, m)
                 y_peer = torch_peer_conv(x, w, per_offset, n)
                 err = float((y_ours - y_peer).abs().max() / y_peer.abs().max().clamp_min(1e-30))
-                t_ours = timeit(lambda: sparse_conv(x, w, m), r)
-                t_peer = timeit(lambda: torch_peer_conv(x, w, per_offset, n), r)
 
                 def fb_ours() -> None:
                     xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
@@ -302,10 +338,14 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                     xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
                     torch_peer_conv(xr, wr, per_offset, n).sum().backward()
 
-                tb_ours, tb_peer = timeit(fb_ours, r), timeit(fb_peer, r)
-                t_sp = tb_sp = None
+                cands = {"fwd ours": Timed(lambda: sparse_conv(x, w, m), r),
+                         "fwd peer": Timed(lambda: torch_peer_conv(x, w, per_offset, n), r),
+                         "fb ours": Timed(fb_ours, r), "fb peer": Timed(fb_peer, r)}
                 if sp is not None:
-                    t_sp, tb_sp = spconv_conv_times(sp, c, ch, k, r)
+                    cands.update(spconv_conv_candidates(sp, c, ch, k, r))
+                times = interleaved(cands)
+                t_ours, t_peer, tb_ours, tb_peer = times["fwd ours"], times["fwd peer"], times["fb ours"], times["fb peer"]
+                t_sp, tb_sp = times.get("fwd spconv"), times.get("fb spconv")
                 best_f = min(t for t in (t_peer, t_sp) if t is not None)
                 best_fb = min(t for t in (tb_peer, tb_sp) if t is not None)
                 flops = 2.0 * m.n_pairs * ch * ch
@@ -318,7 +358,9 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
            "f+b torch", "f+b spconv", "f+b vs best", "rel err"], rows)
 
 
-def spconv_conv_times(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> tuple[float | None, float | None]:
+def spconv_conv_candidates(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> dict[str, Timed]:
+    """spconv's SubMConv3d forward and forward+backward with cached pairs, at 1 thread (empty when
+    it fails)."""
     from spconv.core import ConvAlgo
 
     idx, shape = spconv_grid(coords)
@@ -329,17 +371,16 @@ def spconv_conv_times(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> tup
         # The pairs are cached in the *output's* indice_dict; a tensor built with that dict reuses them.
         pairs = conv(sp.SparseConvTensor(feats, idx, shape, 1)).indice_dict
         x = sp.SparseConvTensor(feats, idx, shape, 1, indice_dict=pairs)
-        fwd = timeit(lambda: conv(x), reps)
 
         def fb() -> None:
             xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=pairs)
             conv(xr).features.sum().backward()
 
-        fb_t = timeit(fb, reps)
-        return fwd, fb_t
+        fb()
+        return {"fwd spconv": Timed(lambda: conv(x), reps, torch_threads=1), "fb spconv": Timed(fb, reps, torch_threads=1)}
     except Exception as e:  # noqa: BLE001
         print(f"# spconv conv failed (C={ch}, k={k}): {type(e).__name__}: {e}")
-        return None, None
+        return {}
     finally:
         torch.set_num_threads(THREADS)
 
