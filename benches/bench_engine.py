@@ -62,8 +62,10 @@ def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, floa
 
     The shared VM's speed drifts by tens of percent between minutes, so timing one engine's runs
     and then the other's puts the drift into the ratio. Interleaved, each ratio compares runs of
-    the same moments. A candidate with fewer repeats runs in evenly spread rounds.
+    the same moments. A candidate with fewer repeats runs in evenly spread rounds. The caller's
+    torch thread count is restored afterwards.
     """
+    threads = torch.get_num_threads()
     for c in candidates.values():
         torch.set_num_threads(c.torch_threads)
         for _ in range(warmup):
@@ -79,7 +81,7 @@ def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, floa
             t = time.perf_counter()
             c.fn()
             samples[name].append(time.perf_counter() - t)
-    torch.set_num_threads(THREADS)
+    torch.set_num_threads(threads)
     return {name: 1e3 * statistics.median(v) for name, v in samples.items()}
 
 
