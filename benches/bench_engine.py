@@ -10,7 +10,9 @@ timed at 1 thread because its multi-threaded CPU path is wrong), Open3D (`pip in
 needs Debian's libusb-1.0-0) and the fixed torch peer (per offset index_select -> mm -> index_add_
 on the same map, float32). Kernel-map timings start from a shuffled int32 (N, 4) numpy array and
 end with the outputs the conv consumes; nothing is cached between timed calls. Every table prints
-ratios (peer time / tenext time: > 1 means tenext is faster).
+ratios (peer time / tenext time: > 1 means tenext is faster). Each row's candidates run
+interleaved, round-robin, so that the VM's drift between minutes does not enter the ratios. The
+allocator is tuned as the command-line tools tune it (`--allocator default` to compare).
 """
 
 from __future__ import annotations
@@ -392,7 +394,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats; conv grid at 0.2 m only")
     parser.add_argument("--parts", default="voxelize,kmap,sweep,conv")
     parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--allocator", choices=["tuned", "default"], default="tuned",
+                        help="tuned: glibc malloc keeps freed blocks, as the CLIs set it (tenext.tune_allocator); "
+                             "every engine in the process shares the setting")
     args = parser.parse_args(argv)
+    tuned = args.allocator == "tuned" and tenext.tune_allocator()
     info = tenext.build_info()
     print(f"# tenext {tenext.__version__} from {Path(tenext.__file__).parent}")
     print(f"# build_info: {info}")
@@ -404,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     torch.set_num_threads(THREADS)
     tenext.set_num_threads(THREADS)
-    print(f"# torch {torch.__version__}, {THREADS} threads; machine: {os.cpu_count()} cpus")
+    print(f"# torch {torch.__version__}, {THREADS} threads; machine: {os.cpu_count()} cpus; "
+          f"allocator {'tuned' if tuned else 'default'}")
     reps = args.repeats or (5 if args.quick else 15)
     scans = load_inputs()
     for name, pts in scans.items():
