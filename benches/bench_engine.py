@@ -11,8 +11,9 @@ needs Debian's libusb-1.0-0) and the fixed torch peer (per offset index_select -
 on the same map, float32). Kernel-map timings start from a shuffled int32 (N, 4) numpy array and
 end with the outputs the conv consumes; nothing is cached between timed calls. Every table prints
 ratios (peer time / tenext time: > 1 means tenext is faster). Each row's candidates run
-interleaved, round-robin, so that the VM's drift between minutes does not enter the ratios. The
-allocator is tuned as the command-line tools tune it (`--allocator default` to compare).
+interleaved, round-robin; a ratio is the median, over the rounds in which both ran, of the two
+times of one round, so that the VM's drift between minutes does not enter it. Times are medians.
+The allocator is tuned as the command-line tools tune it (`--allocator default` to compare).
 """
 
 from __future__ import annotations
@@ -59,8 +60,31 @@ class Timed:
     torch_threads: int = THREADS
 
 
-def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, float]:
-    """Median wall time (ms) of each candidate, their runs interleaved round-robin.
+@dataclass
+class Timings:
+    """What `interleaved` measured: each candidate's wall times (ms) by round."""
+
+    samples: dict[str, dict[int, float]]
+
+    def __getitem__(self, name: str) -> float:
+        """Median time of ``name`` in ms."""
+        return statistics.median(self.samples[name].values())
+
+    def get(self, name: str) -> float | None:
+        """Median time of ``name``, or None when it was not timed."""
+        return self[name] if name in self.samples else None
+
+    def ratio(self, peer: str | None, ours: str) -> float | None:
+        """Median over the rounds both ran of ``peer``'s time / ``ours``: a paired ratio, so a slow
+        minute of the VM slows both sides of each pair instead of one side's median."""
+        if peer is None or peer not in self.samples:
+            return None
+        pairs = [t / self.samples[ours][r] for r, t in self.samples[peer].items() if r in self.samples[ours]]
+        return statistics.median(pairs) if pairs else None
+
+
+def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> Timings:
+    """Wall times of each candidate, their runs interleaved round-robin.
 
     The shared VM's speed drifts by tens of percent between minutes, so timing one engine's runs
     and then the other's puts the drift into the ratio. Interleaved, each ratio compares runs of
@@ -73,7 +97,7 @@ def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, floa
         for _ in range(warmup):
             c.fn()
     rounds = max(c.repeats for c in candidates.values())
-    samples: dict[str, list[float]] = {name: [] for name in candidates}
+    samples: dict[str, dict[int, float]] = {name: {} for name in candidates}
     for r in range(rounds):
         for name, c in candidates.items():
             if (r + 1) * c.repeats // rounds == r * c.repeats // rounds:
@@ -82,17 +106,17 @@ def interleaved(candidates: dict[str, Timed], warmup: int = 2) -> dict[str, floa
             time.sleep(SETTLE_S)
             t = time.perf_counter()
             c.fn()
-            samples[name].append(time.perf_counter() - t)
+            samples[name][r] = 1e3 * (time.perf_counter() - t)
     torch.set_num_threads(threads)
-    return {name: 1e3 * statistics.median(v) for name, v in samples.items()}
+    return Timings(samples)
 
 
 def fmt_ms(v: float | None) -> str:
     return "n/a" if v is None else f"{v:9.2f}"
 
 
-def fmt_ratio(peer: float | None, ours: float | None) -> str:
-    return "n/a" if peer is None or ours is None or ours <= 0 else f"{peer / ours:6.1f}x"
+def fmt_ratio(ratio: float | None) -> str:
+    return "n/a" if ratio is None else f"{ratio:6.1f}x"
 
 
 def table(title: str, header: list[str], rows: list[list[str]]) -> None:
@@ -228,7 +252,8 @@ def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
             times = interleaved(cands)
             ours, npy, spc, o3t = times["ours"], times["numpy"], times.get("spconv"), times.get("open3d")
             rows.append([name, f"{v}", f"{pts.shape[0]:,}", f"{n_vox:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc), fmt_ms(o3t),
-                         fmt_ratio(npy, ours), fmt_ratio(spc, ours), fmt_ratio(o3t, ours)])
+                         fmt_ratio(times.ratio("numpy", "ours")), fmt_ratio(times.ratio("spconv", "ours")),
+                         fmt_ratio(times.ratio("open3d", "ours"))])
     table("voxelize with inverse map (ms, median)",
           ["input", "voxel m", "points", "voxels", "tenext", "numpy unique", "spconv P2V", "open3d", "vs numpy", "vs spconv",
            "vs open3d"], rows)
@@ -283,7 +308,7 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                 times = interleaved(cands, warmup=1)
                 ours, npy, spc = times["ours"], times["numpy"], times.get("spconv")
                 rows.append([name, f"{v}", label, f"{a.shape[0]:,}", f"{pairs:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc),
-                             fmt_ratio(npy, ours), fmt_ratio(spc, ours)])
+                             fmt_ratio(times.ratio("numpy", "ours")), fmt_ratio(times.ratio("spconv", "ours"))])
     table("kernel maps from shuffled int32 coords (ms, median; tenext includes the conv's map conversion)",
           ["input", "voxel m", "map", "voxels", "pairs", "tenext", "numpy", "spconv 1thr", "vs numpy", "vs spconv"], rows)
 
@@ -302,7 +327,7 @@ def bench_size_sweep(scans: dict[str, np.ndarray], reps: int) -> None:
             times = interleaved({"ours": Timed(lambda: tenext_map_for_conv(c, c, k), r),
                                  "numpy": Timed(lambda: numpy_kernel_map(c, c, k), npy_reps)}, warmup=0)
             ours, npy = times["ours"], times["numpy"]
-            rows.append([f"{n:,}", f"{k}", fmt_ms(ours), fmt_ms(npy), fmt_ratio(npy, ours)])
+            rows.append([f"{n:,}", f"{k}", fmt_ms(ours), fmt_ms(npy), fmt_ratio(times.ratio("numpy", "ours"))])
     table("submanifold kernel map vs numpy by size (ms, median)", ["voxels", "k", "tenext", "numpy", "vs numpy"], rows)
 
 
@@ -350,12 +375,13 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                 times = interleaved(cands)
                 t_ours, t_peer, tb_ours, tb_peer = times["fwd ours"], times["fwd peer"], times["fb ours"], times["fb peer"]
                 t_sp, tb_sp = times.get("fwd spconv"), times.get("fb spconv")
-                best_f = min(t for t in (t_peer, t_sp) if t is not None)
-                best_fb = min(t for t in (tb_peer, tb_sp) if t is not None)
+                # the fastest correct peer by median, then the paired ratio against it
+                best_f = min(("fwd peer", "fwd spconv"), key=lambda name: times.get(name) or float("inf"))
+                best_fb = min(("fb peer", "fb spconv"), key=lambda name: times.get(name) or float("inf"))
                 flops = 2.0 * m.n_pairs * ch * ch
                 rows.append([f"{name} {v}", f"{k}", f"{ch}", f"{m.n_pairs:,}", fmt_ms(t_ours), fmt_ms(t_peer), fmt_ms(t_sp),
-                             fmt_ratio(best_f, t_ours), f"{flops / t_ours / 1e6:6.1f}", fmt_ms(tb_ours), fmt_ms(tb_peer),
-                             fmt_ms(tb_sp), fmt_ratio(best_fb, tb_ours), f"{err:.1e}"])
+                             fmt_ratio(times.ratio(best_f, "fwd ours")), f"{flops / t_ours / 1e6:6.1f}", fmt_ms(tb_ours), fmt_ms(tb_peer),
+                             fmt_ms(tb_sp), fmt_ratio(times.ratio(best_fb, "fb ours")), f"{err:.1e}"])
     table(f"submanifold Conv3d with a cached map (ms, median; torch peer at {THREADS} threads, spconv at 1 thread; "
           "'vs best' = fastest correct peer / tenext)",
           ["input m", "k", "C", "pairs", "fwd tenext", "fwd torch", "fwd spconv", "fwd vs best", "GFLOP/s", "f+b tenext",
