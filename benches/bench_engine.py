@@ -45,11 +45,6 @@ would share the cores with them. 3-30 ms of pause all give the same time for a 7
 torch matmul (11.2-11.6 ms), none gives 14.4 ms."""
 
 
-def timeit(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    """Median wall time of ``fn`` in milliseconds, each call started after `SETTLE_S` of quiet."""
-    return interleaved({"fn": Timed(fn, repeats)}, warmup)["fn"]
-
-
 @dataclass
 class Timed:
     """One candidate of `interleaved`: the call, how many timed runs, and the torch thread count it
