@@ -69,10 +69,11 @@ class Timings:
         """Median time of ``name``, or None when it was not timed."""
         return self[name] if name in self.samples else None
 
-    def ratio(self, peer: str | None, ours: str) -> float | None:
+    def ratio(self, peer: str, ours: str) -> float | None:
         """Median over the rounds both ran of ``peer``'s time / ``ours``: a paired ratio, so a slow
-        minute of the VM slows both sides of each pair instead of one side's median."""
-        if peer is None or peer not in self.samples:
+        minute of the VM slows both sides of each pair instead of one side's median. None when
+        ``peer`` was not timed."""
+        if peer not in self.samples:
             return None
         pairs = [t / self.samples[ours][r] for r, t in self.samples[peer].items() if r in self.samples[ours]]
         return statistics.median(pairs) if pairs else None

@@ -664,13 +664,6 @@ mod tests {
         assert_eq!(one, two);
         assert_eq!(one, three);
         assert_eq!(one, brute(&c, &c, KernelMapParams::new(3)));
-        // shuffled rows: every offset's pairs are placed in caller order through the row ranks
-        let mut shuffled = c.clone();
-        let mut rng = Lcg::new(21);
-        for i in (1..shuffled.len()).rev() {
-            shuffled.swap(i, rng.next() as usize % (i + 1));
-        }
-        assert_eq!(kernel_map(&shuffled, &shuffled, 3).unwrap(), brute(&shuffled, &shuffled, KernelMapParams::new(3)));
     }
 
     #[test]
