@@ -14,7 +14,10 @@ Reports success among reachable goals, collisions (trajectory closer than r to a
 obstacle), re-plans, and driven length over the grid-search length. Targets: >= 95% of reachable
 goals reached, zero collisions.
 
-    python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric] [--workers 2]
+``--model truth`` classifies every return by its ground-truth class instead: what the loop itself
+reaches when the classifier makes no mistake (a diagnostic row, not the target).
+
+    python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric|truth] [--workers 2]
 """
 
 from __future__ import annotations
@@ -102,6 +105,37 @@ def sample_task(rng: np.random.Generator, scene: Scene, free: np.ndarray, axis: 
 
 _CLASSIFY: Any = None
 _THRESHOLD = 0.5
+_TRUTH = "truth"
+
+
+class LabelledScene:
+    """A scene that remembers its last scan's classes, so that a classifier can read them back.
+
+    The ground-truth row: ``run_task`` senses through ``scan`` and classifies the points it just
+    got, so the classes of the last scan are those of the points being classified.
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        from tenext.data.labels import load_label_map
+
+        self._scene = scene
+        self._to_binary = load_label_map("synthetic").binarize
+        self._last: np.ndarray | None = None
+
+    def scan(self, sensor: Sensor | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+             seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        points, classes = self._scene.scan(sensor, pose=pose, seed=seed)
+        self._last = classes
+        return points, classes
+
+    def classify(self, points: np.ndarray) -> np.ndarray:
+        """1.0 for a return of a traversable class, 0.0 for any other (unlabelled and water included)."""
+        if self._last is None or self._last.shape[0] != points.shape[0]:
+            raise RuntimeError("classify() must follow scan() on the same points")
+        return np.where(self._to_binary(self._last) == 1, 1.0, 0.0)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._scene, name)
 
 
 def _init_worker(model: str, threshold: float | None, threads: int, weights: str | None = None) -> None:
@@ -116,7 +150,9 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
     tenext.tune_allocator()
     torch.set_num_threads(threads)
     tenext.set_num_threads(threads)
-    if model == "geometric":
+    if model == _TRUTH:
+        _CLASSIFY, _THRESHOLD = _TRUTH, 0.5
+    elif model == "geometric":
         g = GeometricBaseline()
         _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, g)), 0.5
     else:
@@ -152,7 +188,11 @@ def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
     (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
-    res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), _CLASSIFY,
+    classify = _CLASSIFY
+    if classify == _TRUTH:
+        scene = LabelledScene(scene)
+        classify = scene.classify
+    res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
                    LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
@@ -176,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", type=int, nargs="+", metavar="K",
                     help="run only these task numbers (the same tasks as in the full run: every task is still drawn)")
-    ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
+    ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric", _TRUTH], default="tenext")
     ap.add_argument("--weights", default=None, help="a training checkpoint instead of the shipped weights")
     ap.add_argument("--threshold", type=float, default=None,
                     help="probability below which a point is an obstacle (default: the checkpoint's)")
