@@ -241,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
         _init_worker(*init)
         results = map(_run_one, jobs)
     threshold = f"{args.threshold:.3f}" if args.threshold is not None else "the checkpoint's"
+    if args.model == _TRUTH:
+        threshold = "none: ground-truth classes"
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
           f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m, {workers} worker(s)")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
