@@ -146,6 +146,7 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
     from tenext.infer import predict
     from tenext.models import GeometricBaseline, load_default
     from tenext.models.pretrained import load_model
+    from tenext.nav.world import driving_threshold
 
     tenext.tune_allocator()
     torch.set_num_threads(threads)
@@ -157,7 +158,7 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
         _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, g)), 0.5
     else:
         net = load_model(weights) if weights else load_default("sim" if model == "tenext-sim" else None)
-        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, net)), float(net.threshold)
+        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, net)), driving_threshold(net.threshold)
     if threshold is not None:
         _THRESHOLD = threshold
 
@@ -219,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric", _TRUTH], default="tenext")
     ap.add_argument("--weights", default=None, help="a training checkpoint instead of the shipped weights")
     ap.add_argument("--threshold", type=float, default=None,
-                    help="probability below which a point is an obstacle (default: the checkpoint's)")
+                    help="probability below which a point is an obstacle (default: the checkpoint's, at least "
+                         "tenext.nav.world.DRIVING_THRESHOLD, as python -m tenext.navigate drives)")
     ap.add_argument("--height-band", type=float, nargs=2, default=(-10.0, 1.3), metavar=("ZMIN", "ZMAX"),
                     help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
     ap.add_argument("--revise-cell", type=float, default=LoopParams.revise_cell,
@@ -240,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         _init_worker(*init)
         results = map(_run_one, jobs)
-    threshold = f"{args.threshold:.3f}" if args.threshold is not None else "the checkpoint's"
+    threshold = f"{args.threshold:.3f}" if args.threshold is not None else "the checkpoint's, at least the driving threshold"
     if args.model == _TRUTH:
         threshold = "none: ground-truth classes"
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "

@@ -106,3 +106,20 @@ def test_closed_loop_reaches_a_bench_goal_without_collision() -> None:
     assert res.dropped_obstacle is not None
     rock = res.dropped_obstacle
     assert np.min(np.hypot(traj[:, 0] - rock[0], traj[:, 1] - rock[1])) - rock[2] >= 0.3
+
+
+def test_a_network_drives_with_at_least_the_driving_threshold(kitti: tuple[Path, Path], tmp_path: Path) -> None:
+    """The checkpoint's F1 threshold (0.51 for the shipped weights) is raised to the cautious driving one;
+    an explicit --threshold still wins."""
+    from tenext.models import load_default
+    from tenext.nav.world import DRIVING_THRESHOLD, driving_threshold
+
+    assert float(load_default().threshold) < DRIVING_THRESHOLD  # else the default below would not be raised
+    scan, _ = kitti
+    thresholds = []
+    for extra in ([], ["--threshold", "0.6"]):
+        out = tmp_path / str(len(extra))
+        assert main([str(scan), "--goal", "12", "1", "--out", str(out), *extra]) == 0
+        thresholds.append(json.loads((out / "summary.json").read_text())["threshold"])
+    assert thresholds == [DRIVING_THRESHOLD, 0.6]
+    assert driving_threshold(0.9) == 0.9

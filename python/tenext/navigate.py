@@ -45,8 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--model", choices=["tenext", "tenext-sim", "geometric"], default="tenext")
     ap.add_argument("--weights", help="a checkpoint instead of the shipped weights")
     ap.add_argument("--threshold", type=float, default=None,
-                    help="traversability below which a point is an obstacle (default: the checkpoint's; "
-                         "higher is more cautious)")
+                    help="traversability below which a point is an obstacle (default for a network: the checkpoint's, "
+                         "at least 0.7, tenext.nav.world.DRIVING_THRESHOLD; higher is more cautious)")
     ap.add_argument("--robot-radius", type=float, default=0.3)
     ap.add_argument("--seed", type=int, default=0, help="RRT seed")
     ap.add_argument("--scene-seed", type=int, default=0, help="simulated scene when no scan is given")
@@ -66,12 +66,13 @@ def _classifier(args: argparse.Namespace) -> tuple[Any, float]:
     """(points -> probabilities, threshold) for the chosen model."""
     from tenext.infer import predict
     from tenext.models import GeometricBaseline, load_default, load_model
+    from tenext.nav.world import driving_threshold
 
     if args.model == "geometric" and not args.weights:
         g = GeometricBaseline()
         return (lambda pts: predict(pts, g)), 0.5 if args.threshold is None else args.threshold
     model = load_model(args.weights) if args.weights else load_default("sim" if args.model == "tenext-sim" else None)
-    return (lambda pts: predict(pts, model)), float(model.threshold) if args.threshold is None else args.threshold
+    return (lambda pts: predict(pts, model)), driving_threshold(model.threshold) if args.threshold is None else args.threshold
 
 
 def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, float, float]) -> Any:

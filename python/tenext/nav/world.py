@@ -20,7 +20,23 @@ import numpy as np
 
 from tenext import _core
 
-__all__ = ["TraversabilityMap", "to_world"]
+__all__ = ["DRIVING_THRESHOLD", "TraversabilityMap", "driving_threshold", "to_world"]
+
+DRIVING_THRESHOLD = 0.7
+"""The traversability a network's point needs before the robot drives on it.
+
+A checkpoint's own threshold maximises point F1, which weighs a missed obstacle and a false one
+alike; driving does not. On 48 simulated scans taken 2-7 m from bushes, rocks and logs, raising the
+shipped weights' 0.51 to 0.7 finds 81-91% of the hazard points within 12 m instead of 74-86%, and
+calls 6.3% of the traversable ones obstacles instead of 4.0%. In the 100-task closed loop it cut
+collisions from 25 (session 5, the checkpoint's threshold) to 18 and reached 45 of 64 goals
+instead of 44.
+"""
+
+
+def driving_threshold(checkpoint_threshold: float) -> float:
+    """The threshold to drive with: the network's validation threshold, never below `DRIVING_THRESHOLD`."""
+    return max(float(checkpoint_threshold), DRIVING_THRESHOLD)
 
 
 def to_world(points_local: np.ndarray, pose: tuple[float, float, float], sensor_z: float) -> np.ndarray:
