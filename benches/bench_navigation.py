@@ -158,7 +158,7 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
         _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, g)), 0.5
     else:
         net = load_model(weights) if weights else load_default("sim" if model == "tenext-sim" else None)
-        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, net)), driving_threshold(net.threshold)
+        _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, net)), driving_threshold(float(net.threshold))
     if threshold is not None:
         _THRESHOLD = threshold
 

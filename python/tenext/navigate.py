@@ -23,7 +23,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,7 +72,9 @@ def _classifier(args: argparse.Namespace) -> tuple[Any, float]:
         g = GeometricBaseline()
         return (lambda pts: predict(pts, g)), 0.5 if args.threshold is None else args.threshold
     model = load_model(args.weights) if args.weights else load_default("sim" if args.model == "tenext-sim" else None)
-    return (lambda pts: predict(pts, model)), driving_threshold(model.threshold) if args.threshold is None else args.threshold
+    checkpoint_threshold = cast(float, model.threshold)  # set by load_model; nn.Module's attribute typing cannot say so
+    threshold = driving_threshold(checkpoint_threshold) if args.threshold is None else args.threshold
+    return (lambda pts: predict(pts, model)), threshold
 
 
 def _static_task(args: argparse.Namespace, params: Any, start: tuple[float, float, float]) -> Any:
