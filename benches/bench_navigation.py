@@ -106,6 +106,7 @@ def sample_task(rng: np.random.Generator, scene: Scene, free: np.ndarray, axis: 
 _CLASSIFY: Any = None
 _THRESHOLD = 0.5
 _TRUTH = "truth"
+_USE_TRUTH = False
 
 
 class LabelledScene:
@@ -140,7 +141,7 @@ class LabelledScene:
 
 def _init_worker(model: str, threshold: float | None, threads: int, weights: str | None = None) -> None:
     """Load the classifier once per process (workers are spawned: no torch state crosses a fork)."""
-    global _CLASSIFY, _THRESHOLD
+    global _CLASSIFY, _THRESHOLD, _USE_TRUTH
     import tenext
     import torch
     from tenext.infer import predict
@@ -151,8 +152,9 @@ def _init_worker(model: str, threshold: float | None, threads: int, weights: str
     tenext.tune_allocator()
     torch.set_num_threads(threads)
     tenext.set_num_threads(threads)
-    if model == _TRUTH:
-        _CLASSIFY, _THRESHOLD = _TRUTH, 0.5
+    _USE_TRUTH = model == _TRUTH
+    if _USE_TRUTH:
+        _CLASSIFY, _THRESHOLD = None, 0.5  # each task classifies through its own LabelledScene
     elif model == "geometric":
         g = GeometricBaseline()
         _CLASSIFY, _THRESHOLD = (lambda pts: predict(pts, g)), 0.5
@@ -190,7 +192,7 @@ def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
-    if classify == _TRUTH:
+    if _USE_TRUTH:
         scene = LabelledScene(scene)
         classify = scene.classify
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
