@@ -29,29 +29,27 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
         }
         return;
     }
+    // AVX2 tiles keep T/8 x R accumulators, one weight row (T/8) and a broadcast within 15 of the
+    // 16 ymm registers: <32, 3> (17) and <24, 4> (16) made LLVM spill accumulators to the stack,
+    // a store-load chain in the inner loop (C = 24..64 ran 1.4-1.7x slower on a Zen 2 host,
+    // `benches/examples/convk.rs`).
     let mut col0 = 0;
     while col0 < cout {
         let rem = cout - col0;
-        let step = if rem >= 64 {
-            if WIDE {
-                fma_tile::<64, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
-                64
-            } else {
-                fma_tile::<32, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
-                32
-            }
-        } else if rem >= 32 {
-            if WIDE {
-                fma_tile::<32, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
-            } else {
-                fma_tile::<32, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
-            }
+        let step = if WIDE && rem >= 64 {
+            fma_tile::<64, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            64
+        } else if WIDE && rem >= 32 {
+            fma_tile::<32, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             32
+        } else if !WIDE && rem >= 32 {
+            fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            16
         } else if rem >= 24 {
             if WIDE {
                 fma_tile::<24, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             } else {
-                fma_tile::<24, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<24, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
             }
             24
         } else if rem >= 16 {
