@@ -31,6 +31,20 @@ fn main() {
         total += ms;
         println!("conv k7 C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
     }
+    // the stem (5^3, 1 -> 32) and B1's 7^3 8 -> 8 conv at tensor stride 2
+    let m5 = kernel_map(&c, &c, 5).unwrap();
+    let plan5 = ConvPlan::new(&m5.in_idx, &m5.out_idx, &m5.offset_ptr, n, n).unwrap();
+    let (x, w) = (rv(n), rv(125 * 32));
+    let ms = median_ms(reps, || { std::hint::black_box(plan5.forward(&x, &w, 1, 32).unwrap()); });
+    total += ms;
+    println!("stem k5 1->32: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m5.in_idx.len() as f64 * 32.0 / ms / 1e6);
+    let c2 = downsample(&c, 2, 1).unwrap().coords;
+    let m2 = kernel_map_with_params(&c2, &c2, KernelMapParams { tensor_stride: 2, ..KernelMapParams::new(7) }).unwrap();
+    let plan2 = ConvPlan::new(&m2.in_idx, &m2.out_idx, &m2.offset_ptr, c2.len(), c2.len()).unwrap();
+    let (x, w) = (rv(c2.len() * 8), rv(343 * 64));
+    let ms = median_ms(reps, || { std::hint::black_box(plan2.forward(&x, &w, 8, 8).unwrap()); });
+    total += ms;
+    println!("conv k7 s2 C=8: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m2.in_idx.len() as f64 * 64.0 / ms / 1e6);
     for (ci, co) in [(96usize, 24usize), (24, 96), (384, 64), (64, 256), (256, 64), (32, 8), (8, 32)] {
         let x = rv(n * ci);
         let w = rv(ci * co);

@@ -29,6 +29,24 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
         }
         return;
     }
+    if cin == 1 {
+        // one input channel (the stem): a row tile would reload the weight row for every few
+        // pairs and spend more on its set-up than on its one multiply-add per column
+        let mut col0 = 0;
+        while col0 < cout {
+            let rem = cout - col0;
+            col0 += if WIDE && rem >= 64 {
+                scale_rows::<64, ACC>(x, w, cout, col0, src, dst, base, out)
+            } else if rem >= 32 {
+                scale_rows::<32, ACC>(x, w, cout, col0, src, dst, base, out)
+            } else if rem >= 8 {
+                scale_rows::<8, ACC>(x, w, cout, col0, src, dst, base, out)
+            } else {
+                scale_rows::<1, ACC>(x, w, cout, col0, src, dst, base, out)
+            };
+        }
+        return;
+    }
     // AVX2 tiles keep T/8 x R accumulators, one weight row (T/8) and a broadcast within 15 of the
     // 16 ymm registers: <32, 3> (17) and <24, 4> (16) made LLVM spill accumulators to the stack,
     // a store-load chain in the inner loop (C = 24..64 ran 1.4-1.7x slower on a Zen 2 host,
@@ -68,6 +86,25 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
         };
         col0 += step;
     }
+}
+
+/// Columns `col0..col0 + T` of `out[dst[j] - base] (+)= x[src[j]] * w` for a single input channel,
+/// the weight columns held in registers across all pairs; returns `T`. The same multiply-add per
+/// element as the row tiles (onto +0.0 without `ACC`), so the result is bitwise theirs.
+#[inline(always)]
+fn scale_rows<const T: usize, const ACC: bool>(x: &[f32], w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize,
+                                               out: &mut [f32]) -> usize {
+    let mut wr = [0f32; T];
+    wr.copy_from_slice(&w[col0..col0 + T]);
+    for (&s, &d) in src.iter().zip(dst) {
+        let xv = x[s as usize];
+        let o = (d as usize - base) * cout + col0;
+        let row: &mut [f32] = &mut out[o..o + T];
+        for t in 0..T {
+            row[t] = xv.mul_add(wr[t], if ACC { row[t] } else { 0.0 });
+        }
+    }
+    T
 }
 
 #[inline(always)]

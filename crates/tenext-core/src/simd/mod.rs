@@ -234,7 +234,7 @@ mod tests {
     fn simd_twins_agree_bitwise_with_scalar() {
         let mut rng = Lcg::new(7);
         // pair counts leave every combination of 4-, 2- and 1-row leftover tiles after full tiles of 4, 6 and 8
-        let shapes = [(1, 1), (40, 1), (96, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7)];
+        let shapes = [(1, 1), (40, 1), (96, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7), (1, 32), (1, 45), (1, 100)];
         for (&(cin, cout), n_pairs) in shapes.iter().flat_map(|s| [(s, 32u32), (s, 37), (s, 38), (s, 39)]) {
             let n_in = 50;
             let x = rand_vec(&mut rng, n_in * cin);
