@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from tenext.nav.world import TraversabilityMap
 
 
@@ -76,3 +77,69 @@ def test_a_blocked_goal_is_looked_at_again_from_the_nearest_clear_ground() -> No
     clearance = world.obstacle_tree().nearest_distance(look.reshape(1, 2))[0]
     assert clearance >= p.robot_radius + p.margin + p.extra_margin and np.hypot(*(look - goal)) < 1.0
     assert _approach_point(world, goal, look + 0.3, p) is None  # standing there already: the goal stays blocked
+
+
+def test_an_inferred_hazard_gives_way_to_ground_seen_from_no_farther() -> None:
+    """A hazard inferred from rays that did not come back yields to any return in its cell from as close a look.
+
+    A returned obstacle point needs a look from within 0.7 of its range; an inferred one (no return
+    stood for it) only one from no farther than the look that inferred it.
+    """
+    for inferred, dropped in ((True, True), (False, False)):
+        world = TraversabilityMap(threshold=0.5, revise_cell=0.2)
+        far = np.vstack([[[20.1, 0.1, 0.0]], _ground(10.1, 0.1)])
+        inferred_mask = np.r_[inferred, np.zeros(far.shape[0] - 1, bool)]
+        world.add_scan(far, np.r_[0.0, np.ones(far.shape[0] - 1)], (0.0, 0.0), inferred=inferred_mask)
+        assert world.obstacle_inferred.tolist() == [inferred]
+        same = _ground(20.1, 0.1)
+        world.add_scan(same, np.ones(same.shape[0]), (2.1, 0.0))  # 18 m: closer, but not within 0.7 x 20 m
+        assert ([20.1, 0.1] in world.obstacles_xy.tolist()) is not dropped
+        assert world.obstacle_inferred.shape == world.obstacle_range.shape == (world.obstacles_xy.shape[0],)
+    world = TraversabilityMap(threshold=0.5, revise_cell=0.2)
+    world.add_scan(np.zeros((2, 3)), np.zeros(2), (0.0, 0.0), inferred=np.zeros(2, bool))
+    with pytest.raises(ValueError, match="inferred has shape"):
+        world.add_scan(np.zeros((2, 3)), np.zeros(2), (0.0, 0.0), inferred=np.zeros(3, bool))
+
+
+def test_the_receding_horizon_heads_for_the_explored_node_nearest_the_goal_that_stands_clear() -> None:
+    from tenext.nav.closed_loop import _toward_goal
+
+    # a tree from (0, 0): one branch to (5, 0), pressed against an obstacle at (5.2, 0), one to (4, 2)
+    nodes = np.array([[0.0, 0.0], [2.5, 0.0], [5.0, 0.0], [2.0, 1.0], [4.0, 2.0]])
+    result = {"tree_nodes": nodes, "tree_parents": np.array([-1, 0, 1, 0, 3])}
+    world = TraversabilityMap(threshold=0.5)
+    world.add_obstacle_points(np.array([[5.2, 0.0]]))
+    goal, here = np.array([10.0, 0.0]), np.array([0.0, 0.0])
+    np.testing.assert_allclose(_toward_goal(result, goal, here)[:, :2], nodes[[0, 1, 2]])
+    np.testing.assert_allclose(_toward_goal(result, goal, here, world, 0.6)[:, :2], nodes[[0, 3, 4]])
+    assert _toward_goal(result, goal, here, world, 10.0) is None  # no node stands clear enough
+
+
+def test_an_unseen_goal_right_by_the_robot_is_looked_at_from_farther_back() -> None:
+    from tenext.nav.closed_loop import LoopParams, _viewpoint
+
+    p = LoopParams()
+    g = np.arange(0.0, 20.01, 0.25)
+    gx, gy = np.meshgrid(g, np.arange(-3.0, 3.01, 0.25))
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    world = TraversabilityMap(threshold=0.5)
+    world.add_scan(ground, np.ones(ground.shape[0]), (0.0, 0.0))
+    world.add_obstacle_points(np.array([[14.0, 1.0]]))
+    goal = np.array([22.0, 0.0])  # beyond the known ground
+    assert _viewpoint(world, goal, np.array([10.0, 0.0]), p) is None  # far from it: drive closer first
+    here = np.array([19.0, 0.0])  # 3 m away: within the blind zone of a look from here
+    look = _viewpoint(world, goal, here, p)
+    assert look is not None
+    assert 4.5 <= np.hypot(*(look - goal)) <= 6.5 and np.hypot(*(look - here)) >= 1.0
+    assert world.obstacle_tree().nearest_distance(look.reshape(1, 2))[0] >= p.robot_radius + p.margin + p.extra_margin
+
+
+def test_ground_beside_an_inferred_hazard_leaves_it_in_place() -> None:
+    """The crest before a dark strip lies in the strip's first cell: only a return at the point itself clears it."""
+    world = TraversabilityMap(threshold=0.5, revise_cell=0.2)
+    world.add_scan(np.array([[20.1, 0.1, 0.0]]), np.zeros(1), (0.0, 0.0), inferred=np.ones(1, bool))
+    beside = _ground(20.1, 0.1, n=2, spread=0.08)  # four returns in the cell, 0.11 m from the point
+    world.add_scan(beside, np.ones(beside.shape[0]), (10.0, 0.0))
+    assert [20.1, 0.1] in world.obstacles_xy.tolist()
+    world.add_scan(np.array([[20.12, 0.1, 0.0]]), np.ones(1), (10.0, 0.0))  # a return at the point
+    assert world.obstacles_xy.shape[0] == 0

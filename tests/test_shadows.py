@@ -51,3 +51,16 @@ def test_level_ground_gentle_descents_and_low_steps_are_not_flagged_near_the_rob
 
 def test_empty_scan_gives_no_hazards() -> None:
     assert shadow_hazards(np.zeros((0, 4), dtype=np.float32), SENSOR).shape == (0, 3)
+
+
+def test_a_strip_point_another_return_landed_near_is_not_dark() -> None:
+    """A strip is drawn along one column; where a neighbouring beam or column put a return, the ground was seen."""
+    scan = _terrain_scan(drop=0.6)
+    gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
+    seen = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
+    dark = shadow_hazards(np.vstack([scan, seen]), SENSOR)
+    near = np.min(np.hypot(dark[:, None, 0] - seen[None, :, 0], dark[:, None, 1] - seen[None, :, 1]), axis=1)
+    assert np.all(near >= 0.15)
+    assert np.sum(np.abs(dark[:, 1]) > 0.7) >= 12  # the rest of the edge stays dark (24 points without the extra returns)
+    plain = shadow_hazards(scan, SENSOR)
+    assert np.any(np.abs(plain[:, 1]) <= 0.5)  # without the extra returns that stretch was flagged

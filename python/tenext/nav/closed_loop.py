@@ -25,7 +25,14 @@ little of some hazards:
   seen from above, a steep far flank) is a hazard until a closer look shows ground there
   (`tenext.nav.shadows`); a closer look also overrules obstacle points a farther one left.
 - A goal the map puts in collision is looked at again from the nearest clear ground within 6 m
-  before the loop gives up on it.
+  before the loop gives up on it; a goal no scan has shown yet that lies within 4 m of the robot
+  (inside its blind zone) is looked at from 4.5-6.5 m back.
+- Toward a goal in unseen space the robot drives to the explored node nearest the goal that stands
+  clear by the wide margin plus ``check_margin`` (the nearest one is usually pressed against the
+  obstacle that stopped the tree), along a shortcut plan to it rather than the tree's zig-zag branch.
+- Inferred hazards (dark strips, lost rays) give way to a later return at the point itself
+  (`TraversabilityMap.inferred_reach`), never to ground merely in the same cell, which the crest
+  before a strip always is.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
@@ -269,9 +276,15 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
     here = np.array([state.x, state.y])
     known = _known_goal(world, goal)
     target = _substitute_goal(world, known, p)
-    closer = _approach_point(world, target, here, p)
+    # an unseen goal right by the robot first: the approach point would stand in its blind zone too
+    closer = _viewpoint(world, goal, here, p) if np.any(known != goal) else None
+    if closer is None:
+        closer = _approach_point(world, target, here, p)
     if closer is not None:
         target = closer
+    if os.environ.get("TENEXT_NAV_DEBUG"):
+        print(f" plan from {here.round(2).tolist()} to {target.round(2).tolist()} (goal {goal.round(2).tolist()}, known "
+              f"{known.round(2).tolist()}, look {None if closer is None else closer.round(2).tolist()})")
     bounds = _bounds(world, bounds, here, target)
     wide = p.margin + p.extra_margin
     variants = [(wide, p.shortcut), (wide, p.shortcut), (p.margin, p.shortcut), (p.margin, False), (p.margin, p.shortcut),
@@ -292,14 +305,22 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
         else:
             # Receding horizon: the goal lies in space not seen yet (unknown is not free), so drive to
             # the explored node nearest to it, look again, and plan again.
-            path = _toward_goal(result, goal, here)
-            if path is None:
+            toward = _toward_goal(result, goal, here, world, p.robot_radius + p.check_margin + p.extra_margin)
+            if toward is None:
                 if "iteration cap" not in str(result["reason"]) and k >= 1:
                     break  # start or goal invalid: another seed will not help
                 continue
+            path = toward
+            # The tree's own branch zig-zags; a plan to its end is shortcut like any other plan.
+            sub = _plan(world, here, path[-1, :2], p, seed + 7919 * k, margin, True, bounds)
+            if sub["success"]:
+                path = np.asarray(sub["path"], dtype=np.float64)
         ahead = _predict(state, path[:, :2], goal, p.controller, max_steps=max_steps, partial=partial)
         slack = _trajectory_slack(world, ahead, p, path[-1, :2])
         plan = _Plan(path, partial, slack, result)
+        if os.environ.get("TENEXT_NAV_DEBUG"):
+            print(f"  attempt {k} margin {margin} ok {result['success']} slack {slack:.3f} end {path[-1, :2].round(2).tolist()} "
+                  f"here {here.round(2).tolist()} target {target.round(2).tolist()}")
         if slack >= 0:
             return plan, result, secs, nodes
         if best is None or slack > best.slack:
@@ -345,7 +366,8 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
         if p.shadows:
             unseen.append(shadow_hazards(pts, sensor))
         hazards = to_world(np.vstack(unseen), (pose.x, pose.y, pose.psi), z0)
-        world.add_scan(np.vstack([pw, hazards]), np.concatenate([prob, np.zeros(hazards.shape[0])]), (pose.x, pose.y))
+        world.add_scan(np.vstack([pw, hazards]), np.concatenate([prob, np.zeros(hazards.shape[0])]), (pose.x, pose.y),
+                       inferred=np.arange(pw.shape[0] + hazards.shape[0]) >= pw.shape[0])
         if first:
             world.add_blind_zone((pose.x, pose.y))
         mask = _truth_mask(to_binary, pw, cls, scene.ground(pw[:, 0], pw[:, 1]), 1.5)
@@ -448,12 +470,46 @@ def _approach_point(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray
     return None if math.hypot(*(best - here)) < min_move else best
 
 
-def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, min_gain: float = 1.0) -> np.ndarray | None:
-    """The tree path to the explored node nearest the goal, if it gets at least ``min_gain`` m closer; else None."""
+def _viewpoint(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: LoopParams, blind: float = 4.0,
+               view: tuple[float, float] = (4.5, 6.5), min_move: float = 1.0) -> np.ndarray | None:
+    """Where to look at an unseen goal from when the robot stands too close to see it, or None.
+
+    The ground within about 4 m of a spinning LiDAR is never seen (`TraversabilityMap.add_blind_zone`),
+    so a goal that no scan has shown yet and that lies within ``blind`` of the robot stays unseen
+    however long the robot waits there. The robot backs off to the known ground ``view`` metres from
+    the goal nearest to it, clear by the wide margin, and looks again. None when the goal is farther
+    than ``blind``, or no such ground lies ``min_move`` or more away.
+    """
+    if math.hypot(*(goal - here)) > blind:
+        return None
+    xy = world.traversable_xyz[:, :2]
+    dist = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
+    near = np.ascontiguousarray(xy[(dist >= view[0]) & (dist <= view[1])])
+    tree = world.obstacle_tree()
+    if near.shape[0] and len(tree):
+        near = near[tree.nearest_distance(near) >= p.robot_radius + p.margin + p.extra_margin]
+    near = near[np.hypot(near[:, 0] - here[0], near[:, 1] - here[1]) >= min_move]
+    if near.shape[0] == 0:
+        return None
+    return near[int(np.argmin(np.hypot(near[:, 0] - here[0], near[:, 1] - here[1])))].astype(np.float64)
+
+
+def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, world: TraversabilityMap | None = None,
+                 clearance: float = 0.0, min_gain: float = 1.0) -> np.ndarray | None:
+    """The tree path to the explored node nearest the goal, if it gets at least ``min_gain`` m closer; else None.
+
+    Only nodes at least ``clearance`` from the ``world``'s obstacles count: the explored node nearest
+    the goal usually stands at the frontier, pressed against the obstacle that stopped the tree, where
+    the controller's trajectory (which cuts the tree's corners) would not stay clear.
+    """
     nodes, parents = np.asarray(result["tree_nodes"]), np.asarray(result["tree_parents"])
     if nodes.shape[0] < 2:
         return None
     d = np.hypot(nodes[:, 0] - goal[0], nodes[:, 1] - goal[1])
+    if world is not None and clearance > 0:
+        tree = world.obstacle_tree()
+        if len(tree):
+            d = np.where(tree.nearest_distance(np.ascontiguousarray(nodes[:, :2])) >= clearance, d, np.inf)
     best = int(np.argmin(d))
     if d[best] > math.hypot(*(goal - here)) - min_gain:
         return None
@@ -467,7 +523,7 @@ def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, min
 def _next_vertex(path_xy: np.ndarray, progress: float) -> int:
     seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    return int(min(len(path_xy) - 1, np.searchsorted(cum, progress, side="right")))
+    return min(len(path_xy) - 1, int(np.searchsorted(cum, progress, side="right")))
 
 
 def _clearance(traj_xy: np.ndarray, truth_xy: np.ndarray, truth_cls: np.ndarray,

@@ -10,7 +10,7 @@ first ``edge`` metres past such a crest as hazard points. A closer look that see
 drops them again (`TraversabilityMap.revise_cell`); at about 4 m the lowest beams look down at 20-25
 degrees, so only descents steeper than that stay hidden, and flagged, until the robot turns away.
 
-Uses only numpy.
+Uses numpy and the Rust k-d tree.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from tenext import _core
 from tenext.nav.returns import ray_index
 
 __all__ = ["shadow_hazards"]
@@ -35,7 +36,7 @@ def _rolling(a: np.ndarray, half: int, op: Any) -> np.ndarray:
 
 def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, stretch: float = 2.0, min_gap: float = 0.3,
                    edge: float = 0.6, spacing: float = 0.1, max_skip: int = 2, max_range: float = 20.0,
-                   window: int = 2) -> np.ndarray:
+                   window: int = 2, seen: float = 0.15) -> np.ndarray:
     """Sensor-frame hazard points ``(M, 3)`` in the dark strips just past crests that fall away.
 
     Args:
@@ -55,6 +56,10 @@ def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, s
         max_range: only near returns closer than this (metres) start a strip: farther out the rings
             are metres apart, a gentle descent stretches them as much, and the robot looks again
             on its way.
+        seen: a flagged point with a return of the same scan this close to it (in xy) is not dark:
+            another beam or column landed there (a strip drawn along one column crosses ground
+            that its neighbours see). Only returns beyond the strip's crest count: the crest
+            line's own returns leave its strip in place.
     """
     pts = np.asarray(points)
     beams, cols = int(sensor.beams), int(sensor.columns)
@@ -94,4 +99,12 @@ def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, s
     keep = r < d1[:, None] - spacing
     ray = np.nonzero(keep)[0]
     r = r[keep]
-    return np.column_stack([r * np.cos(az[ray]), r * np.sin(az[ray]), z0[ray]])
+    flagged = np.column_stack([r * np.cos(az[ray]), r * np.sin(az[ray]), z0[ray]])
+    if seen > 0 and flagged.shape[0]:
+        # Returns past the flagged point's own crest (farther than its crest by half a spacing):
+        # the crest line's own returns, this column's and its neighbours', never clear the strip.
+        k = min(8, xyz.shape[0])
+        idx, d = _core.KdTree(np.ascontiguousarray(xyz[:, :2])).knn(np.ascontiguousarray(flagged[:, :2]), k)
+        beyond = np.hypot(xyz[idx, 0], xyz[idx, 1]) > d0[ray][:, None] + 0.5 * spacing
+        flagged = flagged[~np.any((d < seen) & beyond, axis=1)]
+    return flagged

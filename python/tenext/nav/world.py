@@ -61,6 +61,12 @@ class TraversabilityMap:
             `add_scan`); 0 (the default): obstacle points are never dropped.
         revise_ratio: a look is closer when its nearest traversable return in the cell was sensed
             at most this fraction of the range the obstacle point was sensed at.
+        inferred_ratio, inferred_reach: an inferred hazard (``add_scan``'s ``inferred``: the dark
+            strip past a crest, a patch of lost rays), which no return stands for, is overruled by a
+            traversable return within ``inferred_reach`` metres of it (less than the strip's 0.1 m
+            spacing, so the crest return does not clear its strip) sensed from at most
+            ``inferred_ratio`` times its range: ground seen where the scan that inferred the hazard
+            saw nothing.
     """
 
     threshold: float = 0.5
@@ -68,41 +74,53 @@ class TraversabilityMap:
     hazard_cell: float = 0.0
     revise_cell: float = 0.0
     revise_ratio: float = 0.7
+    inferred_ratio: float = 1.0
+    inferred_reach: float = 0.075
     obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obstacle_range: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """The range (metres, in xy) each obstacle point was sensed at; 0 for points added by hand."""
+    obstacle_inferred: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """Which obstacle points are inferred hazards rather than returns (``add_scan``'s ``inferred``)."""
     traversable_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sensor_xy: tuple[float, float] = (0.0, 0.0)
     _tree: object | None = field(default=None, repr=False)
     _support: object | None = field(default=None, repr=False)
     _planning: np.ndarray | None = field(default=None, repr=False)
 
-    def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float]) -> None:
+    def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float],
+                 inferred: np.ndarray | None = None) -> None:
         """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``.
 
-        With ``revise_cell`` on, earlier obstacle points are dropped first where this scan overrules
+        ``inferred`` marks the points that are hazards inferred from what the scan did not see
+        rather than returns (a later look overrules them more readily: ``inferred_ratio``). With
+        ``revise_cell`` on, earlier obstacle points are dropped first where this scan overrules
         them (`_overruled`).
         """
         p = np.asarray(points_world, dtype=np.float64)[:, :3]
         prob = np.asarray(probabilities)
+        virtual = np.zeros(p.shape[0], dtype=bool) if inferred is None else np.asarray(inferred, dtype=bool)
+        if virtual.shape != (p.shape[0],):
+            raise ValueError(f"inferred has shape {virtual.shape}, expected ({p.shape[0]},)")
         ok = np.isfinite(prob) & np.isfinite(p).all(axis=1)
         trav = ok & (prob >= self.threshold)
         ranges = np.hypot(p[:, 0] - float(sensor_xy[0]), p[:, 1] - float(sensor_xy[1]))
         if self.revise_cell > 0 and self.obstacles_xy.shape[0]:
             keep = ~self._overruled(p[trav, :2], ranges[trav], p[ok & ~trav, :2])
             self.obstacles_xy, self.obstacle_range = self.obstacles_xy[keep], self.obstacle_range[keep]
+            self.obstacle_inferred = self.obstacle_inferred[keep]
         self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
         self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
         self._support = self._planning = None
-        obstacles, obstacle_range = p[ok & ~trav], ranges[ok & ~trav]
+        obstacles, obstacle_range, obstacle_inferred = p[ok & ~trav], ranges[ok & ~trav], virtual[ok & ~trav]
         if self.height_band is not None and obstacles.shape[0]:
             ground = self.support().query(np.ascontiguousarray(obstacles[:, :2]))
             height = obstacles[:, 2] - ground
             lo, hi = self.height_band
             keep = np.isnan(height) | ((height >= lo) & (height <= hi))  # no ground known: stay an obstacle
-            obstacles, obstacle_range = obstacles[keep], obstacle_range[keep]
+            obstacles, obstacle_range, obstacle_inferred = obstacles[keep], obstacle_range[keep], obstacle_inferred[keep]
         self.obstacles_xy = np.vstack([self.obstacles_xy, obstacles[:, :2]])
         self.obstacle_range = np.concatenate([self.obstacle_range, obstacle_range])
+        self.obstacle_inferred = np.concatenate([self.obstacle_inferred, obstacle_inferred])
         self._tree = self._planning = None
 
     def _cells(self, xy: np.ndarray) -> np.ndarray:
@@ -114,8 +132,10 @@ class TraversabilityMap:
         """Which stored obstacle points a new scan overrules.
 
         A point is overruled when its cell holds a traversable return of the new scan sensed at most
-        ``revise_ratio`` times the point's own range, and no new non-traversable return. Occluded
-        cells get no new returns and so keep their obstacles; points added by hand (range 0) stay.
+        ``revise_ratio`` times the point's own range (an inferred hazard: such a return within
+        ``inferred_reach`` of the point, at most ``inferred_ratio`` times its range), and no new
+        non-traversable return. Occluded cells get no new returns and so keep their obstacles;
+        points added by hand (range 0) stay.
         """
         if trav_xy.shape[0] == 0:
             return np.zeros(self.obstacles_xy.shape[0], dtype=bool)
@@ -127,6 +147,15 @@ class TraversabilityMap:
         old = self._cells(self.obstacles_xy)
         at = np.clip(np.searchsorted(cells, old), 0, cells.shape[0] - 1)
         seen_closer = (cells[at] == old) & (nearest[at] <= self.revise_ratio * self.obstacle_range)
+        inferred = np.flatnonzero(self.obstacle_inferred)
+        if inferred.size:
+            # An inferred hazard borders the ground that was seen (the crest before a dark strip, the
+            # shore of a patch of lost rays), so ground in its cell proves nothing: only a return at
+            # the point itself, from no farther (``inferred_ratio``), overrules it.
+            idx, dist = _core.KdTree(np.ascontiguousarray(trav_xy)).knn(np.ascontiguousarray(self.obstacles_xy[inferred]), 1)
+            at_point = (dist[:, 0] <= self.inferred_reach) & (
+                trav_range[idx[:, 0]] <= self.inferred_ratio * self.obstacle_range[inferred])
+            seen_closer[inferred] = at_point
         if new_obstacles_xy.shape[0]:
             seen_closer &= ~np.isin(old, self._cells(new_obstacles_xy))
         return seen_closer
@@ -158,6 +187,7 @@ class TraversabilityMap:
         added = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         self.obstacles_xy = np.vstack([self.obstacles_xy, added])
         self.obstacle_range = np.concatenate([self.obstacle_range, np.zeros(added.shape[0])])
+        self.obstacle_inferred = np.concatenate([self.obstacle_inferred, np.zeros(added.shape[0], dtype=bool)])
         self._tree = self._planning = None
 
     def hazard_points(self) -> np.ndarray:
