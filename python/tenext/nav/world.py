@@ -92,7 +92,8 @@ class TraversabilityMap:
         """Merge one classified scan (NaN probabilities are skipped) taken from ``sensor_xy``.
 
         ``inferred`` marks the points that are hazards inferred from what the scan did not see
-        rather than returns (a later look overrules them more readily: ``inferred_ratio``). With
+        rather than returns (a later look overrules them only with a return at the point:
+        ``inferred_reach``, ``inferred_ratio``). With
         ``revise_cell`` on, earlier obstacle points are dropped first where this scan overrules
         them (`_overruled`).
         """
