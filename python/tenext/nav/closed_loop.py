@@ -459,15 +459,25 @@ def _approach_point(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray
     tree = world.obstacle_tree()
     if len(tree) == 0 or tree.nearest_distance(goal.reshape(1, 2))[0] >= p.robot_radius:
         return None
-    xy = world.traversable_xyz[:, :2]
-    near = np.ascontiguousarray(xy[np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]) <= reach])
-    if near.shape[0] == 0:
-        return None
-    near = near[tree.nearest_distance(near) >= p.robot_radius + p.margin + p.extra_margin]
+    near = _clear_ground(world, goal, 0.0, reach, p)
     if near.shape[0] == 0:
         return None
     best = near[int(np.argmin(np.hypot(near[:, 0] - goal[0], near[:, 1] - goal[1])))].astype(np.float64)
     return None if math.hypot(*(best - here)) < min_move else best
+
+
+def _clear_ground(world: TraversabilityMap, at: np.ndarray, lo: float, hi: float, p: LoopParams) -> np.ndarray:
+    """The known ground points (xy) ``lo`` to ``hi`` metres from ``at`` that clear every obstacle by the wide margin.
+
+    The places `_approach_point` and `_viewpoint` choose from to look again.
+    """
+    xy = world.traversable_xyz[:, :2]
+    dist = np.hypot(xy[:, 0] - at[0], xy[:, 1] - at[1])
+    near = np.ascontiguousarray(xy[(dist >= lo) & (dist <= hi)])
+    tree = world.obstacle_tree()
+    if near.shape[0] == 0 or len(tree) == 0:
+        return near
+    return near[tree.nearest_distance(near) >= p.robot_radius + p.margin + p.extra_margin]
 
 
 def _viewpoint(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: LoopParams, blind: float = 4.0,
@@ -482,12 +492,7 @@ def _viewpoint(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: 
     """
     if math.hypot(*(goal - here)) > blind:
         return None
-    xy = world.traversable_xyz[:, :2]
-    dist = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
-    near = np.ascontiguousarray(xy[(dist >= view[0]) & (dist <= view[1])])
-    tree = world.obstacle_tree()
-    if near.shape[0] and len(tree):
-        near = near[tree.nearest_distance(near) >= p.robot_radius + p.margin + p.extra_margin]
+    near = _clear_ground(world, goal, view[0], view[1], p)
     near = near[np.hypot(near[:, 0] - here[0], near[:, 1] - here[1]) >= min_move]
     if near.shape[0] == 0:
         return None
