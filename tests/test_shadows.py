@@ -58,9 +58,21 @@ def test_a_strip_point_another_return_landed_near_is_not_dark() -> None:
     scan = _terrain_scan(drop=0.6)
     gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
     seen = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
-    dark = shadow_hazards(np.vstack([scan, seen]), SENSOR)
+    dark = shadow_hazards(np.vstack([scan, seen]), SENSOR, seen=0.15)
     near = np.min(np.hypot(dark[:, None, 0] - seen[None, :, 0], dark[:, None, 1] - seen[None, :, 1]), axis=1)
     assert np.all(near >= 0.15)
     assert np.sum(np.abs(dark[:, 1]) > 0.7) >= 12  # the rest of the edge stays dark (24 points without the extra returns)
     plain = shadow_hazards(scan, SENSOR)
     assert np.any(np.abs(plain[:, 1]) <= 0.5)  # without the extra returns that stretch was flagged
+
+
+def test_by_default_other_returns_past_the_crest_leave_the_strip_dark() -> None:
+    """The closed loop's default (`LoopParams.shadow_seen` = 0): on a slope falling away past a crest those
+    returns are the slope's own, which a classifier may call traversable."""
+    from tenext.nav.closed_loop import LoopParams
+
+    scan = _terrain_scan(drop=0.6)
+    gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
+    below = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
+    dark = shadow_hazards(np.vstack([scan, below]), SENSOR, seen=LoopParams().shadow_seen)
+    assert np.any(np.abs(dark[:, 1]) <= 0.5)  # the stretch those returns fall on stays flagged

@@ -77,6 +77,11 @@ class LoopParams:
     bench tasks it changed nothing once water was handled). ``revise_cell``: a closer look drops
     obstacle points a farther one left (`TraversabilityMap.revise_cell`; 0 switches it off).
     ``shadows``: the dark strip just past a crest that falls away is a hazard (`tenext.nav.shadows`).
+    ``shadow_seen``: strip points within this of a return beyond the crest are not dark
+    (`shadow_hazards`' ``seen``). Off by default: 0.15 m freed a goal that a strip along one
+    column boxed in (bench task 53, ground-truth classes), but with the shipped network the bench
+    collided 24 times instead of 21 (13 instead of 8 on reachable tasks, steep slopes 12 instead
+    of 8), reaching 44 of 64 goals either way.
     """
 
     robot_radius: float = 0.3
@@ -99,6 +104,7 @@ class LoopParams:
     hazard_cells: float = 0.0
     revise_cell: float = 0.2
     shadows: bool = True
+    shadow_seen: float = 0.0
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -364,7 +370,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
             prob[low.returned] = 0.0
             unseen.append(low.lost_points)
         if p.shadows:
-            unseen.append(shadow_hazards(pts, sensor))
+            unseen.append(shadow_hazards(pts, sensor, seen=p.shadow_seen))
         hazards = to_world(np.vstack(unseen), (pose.x, pose.y, pose.psi), z0)
         world.add_scan(np.vstack([pw, hazards]), np.concatenate([prob, np.zeros(hazards.shape[0])]), (pose.x, pose.y),
                        inferred=np.arange(pw.shape[0] + hazards.shape[0]) >= pw.shape[0])

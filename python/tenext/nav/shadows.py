@@ -36,7 +36,7 @@ def _rolling(a: np.ndarray, half: int, op: Any) -> np.ndarray:
 
 def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, stretch: float = 2.0, min_gap: float = 0.3,
                    edge: float = 0.6, spacing: float = 0.1, max_skip: int = 2, max_range: float = 20.0,
-                   window: int = 2, seen: float = 0.15) -> np.ndarray:
+                   window: int = 2, seen: float = 0.0) -> np.ndarray:
     """Sensor-frame hazard points ``(M, 3)`` in the dark strips just past crests that fall away.
 
     Args:
@@ -59,7 +59,9 @@ def shadow_hazards(points: np.ndarray, sensor: Any, *, min_drop: float = 0.25, s
         seen: a flagged point with a return of the same scan this close to it (in xy) is not dark:
             another beam or column landed there (a strip drawn along one column crosses ground
             that its neighbours see). Only returns beyond the strip's crest count: the crest
-            line's own returns leave its strip in place.
+            line's own returns leave its strip in place. 0 (the default) turns this off: on a
+            slope falling away past a crest those returns are the slope's own, a classifier may
+            call them traversable, and the strip was what kept the robot off the slope.
     """
     pts = np.asarray(points)
     beams, cols = int(sensor.beams), int(sensor.columns)
