@@ -78,10 +78,10 @@ class LoopParams:
     obstacle points a farther one left (`TraversabilityMap.revise_cell`; 0 switches it off).
     ``shadows``: the dark strip just past a crest that falls away is a hazard (`tenext.nav.shadows`).
     ``shadow_seen``: strip points within this of a return beyond the crest are not dark
-    (`shadow_hazards`' ``seen``). Off by default: 0.15 m freed a goal that a strip along one
-    column boxed in (bench task 53, ground-truth classes), but with the shipped network the bench
-    collided 24 times instead of 21 (13 instead of 8 on reachable tasks, steep slopes 12 instead
-    of 8), reaching 44 of 64 goals either way.
+    (`shadow_hazards`' ``seen``). Off by default: with ground-truth classes 0.15 m reached 60 of the
+    bench's 64 reachable goals instead of 56, but with the shipped network, which is what drives,
+    the bench collided 24 times instead of 21 (13 instead of 8 on reachable tasks, steep slopes 12
+    instead of 8), reaching 44 goals either way.
     """
 
     robot_radius: float = 0.3
