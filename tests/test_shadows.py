@@ -53,11 +53,16 @@ def test_empty_scan_gives_no_hazards() -> None:
     assert shadow_hazards(np.zeros((0, 4), dtype=np.float32), SENSOR).shape == (0, 3)
 
 
+def _returns_past_the_edge() -> np.ndarray:
+    """Extra returns on the lower ground just past the drop-off, 0.1 m apart, where other beams could land."""
+    gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
+    return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
+
+
 def test_a_strip_point_another_return_landed_near_is_not_dark() -> None:
     """A strip is drawn along one column; where a neighbouring beam or column put a return, the ground was seen."""
     scan = _terrain_scan(drop=0.6)
-    gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
-    seen = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
+    seen = _returns_past_the_edge()
     dark = shadow_hazards(np.vstack([scan, seen]), SENSOR, seen=0.15)
     near = np.min(np.hypot(dark[:, None, 0] - seen[None, :, 0], dark[:, None, 1] - seen[None, :, 1]), axis=1)
     assert np.all(near >= 0.15)
@@ -72,7 +77,5 @@ def test_by_default_other_returns_past_the_crest_leave_the_strip_dark() -> None:
     from tenext.nav.closed_loop import LoopParams
 
     scan = _terrain_scan(drop=0.6)
-    gx, gy = np.meshgrid(np.arange(EDGE_X + 0.05, EDGE_X + 0.6, 0.1), np.arange(-0.5, 0.51, 0.1))
-    below = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -SENSOR.height - 0.6)]).astype(np.float32)
-    dark = shadow_hazards(np.vstack([scan, below]), SENSOR, seen=LoopParams().shadow_seen)
+    dark = shadow_hazards(np.vstack([scan, _returns_past_the_edge()]), SENSOR, seen=LoopParams().shadow_seen)
     assert np.any(np.abs(dark[:, 1]) <= 0.5)  # the stretch those returns fall on stays flagged

@@ -499,10 +499,11 @@ def _viewpoint(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: 
     if math.hypot(*(goal - here)) > blind:
         return None
     near = _clear_ground(world, goal, view[0], view[1], p)
-    near = near[np.hypot(near[:, 0] - here[0], near[:, 1] - here[1]) >= min_move]
-    if near.shape[0] == 0:
+    away = np.hypot(near[:, 0] - here[0], near[:, 1] - here[1])
+    far_enough = away >= min_move
+    if not np.any(far_enough):
         return None
-    return near[int(np.argmin(np.hypot(near[:, 0] - here[0], near[:, 1] - here[1])))].astype(np.float64)
+    return near[far_enough][int(np.argmin(away[far_enough]))].astype(np.float64)
 
 
 def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, world: TraversabilityMap | None = None,
