@@ -40,6 +40,9 @@ struct Blocked {
     /// within each offset.
     src: Vec<u32>,
     dst: Vec<u32>,
+    /// No destination row has more than one pair (a transposed stride-2 map: each fine voxel has
+    /// one parent), so the kernels write rows instead of adding onto the zeroed output.
+    dst_once: bool,
 }
 
 /// A kernel map prepared for the fused convolution kernels (see the module docs).
@@ -107,13 +110,18 @@ fn gallop_below(v: &[u32], bound: u32) -> usize {
     lo + v[lo..hi].partition_point(|&d| d < bound)
 }
 
-/// Rows per block: enough that an offset has a few dozen pairs per block (weight reuse), few
-/// enough that there are tasks for every thread. Depends only on the map.
+/// Rows per block: enough that an offset has about 64 pairs per block (weight reuse, and fewer
+/// leftover rows outside full register tiles), few enough that every thread gets at least two
+/// blocks (and any machine at least eight). The blocks never change a result: every row adds its
+/// contributions in ascending offset order whatever block it falls in. Against a target of 32
+/// pairs and at least 16 blocks, this cut the cached TE-NeXt forward on a 2-core AVX-512 VM by
+/// about 2 ms of 65 (alternating runs; the full-resolution 7^3 convs went from 512 to 1024 rows).
 fn block_rows(n_pairs: usize, n_offsets: usize, n_dst: usize) -> usize {
     let per_row = (n_pairs as f64 / n_dst.max(1) as f64).max(1.0);
-    let want = (32.0 * n_offsets as f64 / per_row).clamp(32.0, 1024.0) as usize;
+    let want = (64.0 * n_offsets as f64 / per_row).clamp(32.0, 1024.0) as usize;
+    let min_blocks = (2 * parallel::num_threads()).max(8);
     let mut b = want.next_power_of_two().min(1024);
-    while b > 32 && n_dst / b < 16 {
+    while b > 32 && n_dst / b < min_blocks {
         b /= 2;
     }
     b
@@ -175,7 +183,11 @@ impl Blocked {
             seg_lo[s] = lo;
             seg_hi[s] = hi;
         }
-        Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst })
+        let dst_once = dst.len() <= n_dst && {
+            let mut seen = vec![false; n_dst];
+            dst.iter().all(|&d| !std::mem::replace(&mut seen[d as usize], true))
+        };
+        Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst, dst_once })
     }
 
     /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`;
@@ -191,7 +203,7 @@ impl Blocked {
             for s in self.block_ptr[b]..self.block_ptr[b + 1] {
                 let k = self.seg_k[s] as usize;
                 let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
-                simd::fma_rows(isa, true, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+                simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
             }
             if let Some(nm) = norm {
                 simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block);
@@ -287,7 +299,8 @@ impl ConvPlan {
             }
             block_ptr[b + 1] = seg_k.len();
         }
-        let fwd = Blocked { rows_per_block: p.rows_per_block, n_dst: p.n_dst, block_ptr, seg_k, seg_lo, seg_hi, src, dst };
+        // a subset of the pairs repeats no destination its superset did not
+        let fwd = Blocked { rows_per_block: p.rows_per_block, n_dst: p.n_dst, block_ptr, seg_k, seg_lo, seg_hi, src, dst, dst_once: p.dst_once };
         Ok(ConvPlan { n_in: self.n_in, n_out: self.n_out, n_offsets: rows.len(), offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
     }
 
@@ -457,6 +470,21 @@ mod tests {
         Case { in_idx: m.in_idx, out_idx: m.out_idx, ptr: m.offset_ptr, n_in: v.coords.len(), n_out: d.coords.len() }
     }
 
+    /// The strided map reversed (coarse -> fine, one pair per fine row, as a transposed conv);
+    /// with `every > 1`, only every `every`-th pair, so that some output rows have none.
+    fn transposed_case(every: usize) -> Case {
+        let s = strided_case();
+        let (mut in_idx, mut out_idx, mut ptr) = (Vec::new(), Vec::new(), vec![0i64]);
+        for k in 0..s.ptr.len() - 1 {
+            for p in (s.ptr[k] as usize..s.ptr[k + 1] as usize).filter(|p| p % every == 0) {
+                in_idx.push(s.out_idx[p]);
+                out_idx.push(s.in_idx[p]);
+            }
+            ptr.push(in_idx.len() as i64);
+        }
+        Case { in_idx, out_idx, ptr, n_in: s.n_out, n_out: s.n_in }
+    }
+
     /// Naive triple loop in f64.
     fn naive(c: &Case, x: &[f32], w: &[f32], ci: usize, co: usize, dy: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let k_n = c.ptr.len() - 1;
@@ -498,10 +526,19 @@ mod tests {
     #[test]
     fn matches_naive_loop_and_is_thread_independent() {
         let mut rng = Lcg::new(11);
-        for (case, chans) in [(scan_case(3), vec![(1, 8), (8, 8), (16, 24), (32, 32)]), (scan_case(5), vec![(64, 64), (24, 13)]), (strided_case(), vec![(32, 64), (7, 96)])] {
+        let cases = [
+            (scan_case(3), vec![(1, 8), (8, 8), (16, 24), (32, 32)], false),
+            (scan_case(5), vec![(64, 64), (24, 13)], false),
+            (strided_case(), vec![(32, 64), (7, 96)], false),
+            // one pair per output row: the kernels write rows instead of adding onto zeros
+            (transposed_case(1), vec![(64, 32), (96, 7)], true),
+            (transposed_case(3), vec![(24, 24)], true), // and rows without a pair stay zero
+        ];
+        for (case, chans, once) in cases {
             let k_n = case.ptr.len() - 1;
             let plan = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
             assert_eq!(plan.n_pairs(), case.in_idx.len());
+            assert_eq!(plan.fwd.dst_once, once);
             for (ci, co) in chans {
                 let x = rand_vec(&mut rng, case.n_in * ci);
                 let w = rand_vec(&mut rng, k_n * ci * co);
