@@ -193,12 +193,11 @@ impl Blocked {
     /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`;
     /// then, if given, `norm` on every row of the block while it is in cache.
     fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: Option<&RowNorm<'_>>) -> Vec<f32> {
-        let mut out = parallel::zeros(self.n_dst * cb);
         if cb == 0 || self.n_dst == 0 {
-            return out;
+            return vec![0.0; self.n_dst * cb];
         }
         let kw = ca * cb;
-        parallel::for_each_chunk_mut(&mut out, self.rows_per_block * cb, |b, block| {
+        parallel::zeroed_chunks(self.n_dst * cb, self.rows_per_block * cb, |b, block| {
             let base = b * self.rows_per_block;
             for s in self.block_ptr[b]..self.block_ptr[b + 1] {
                 let k = self.seg_k[s] as usize;
@@ -208,8 +207,7 @@ impl Blocked {
             if let Some(nm) = norm {
                 simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block);
             }
-        });
-        out
+        })
     }
 }
 

@@ -135,12 +135,12 @@ pub fn linear_parts(parts: &[LinearPart<'_>], n_rows: usize, c_out: usize, bias:
         return Err(Error::TooLarge(format!("{n_rows} rows, more than 2^32")));
     }
     let c_res = head.map_or(c_out, |h| h.c);
-    let mut out = parallel::zeros(rows_times("output", n_rows, c_res)?);
+    let n_out = rows_times("output", n_rows, c_res)?;
     if c_res == 0 || n_rows == 0 {
-        return Ok(out);
+        return Ok(vec![0.0; n_out]);
     }
     let isa = Isa::detect();
-    parallel::for_each_chunk_mut(&mut out, BLOCK_ROWS * c_res, |b, block| {
+    let out = parallel::zeroed_chunks(n_out, BLOCK_ROWS * c_res, |b, block| {
         let r0 = b * BLOCK_ROWS;
         let rows = block.len() / c_res;
         let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();

@@ -211,6 +211,30 @@ where
     }
 }
 
+/// A new vector of `n` zeros built chunk by chunk: the thread that runs `f(chunk_index, chunk)`
+/// zeroes that chunk first, so the zeros are written into its cache just before `f` fills them
+/// in, instead of by a pass over the whole output beforehand that leaves memory to be read back.
+/// (`unsafe` because the chunks are handed out before the vector's length covers them; the
+/// crate's `deny(unsafe_code)` is relaxed for this one function, see lib.rs.)
+#[allow(unsafe_code)]
+pub(crate) fn zeroed_chunks<F>(n: usize, chunk: usize, f: F) -> Vec<f32>
+where
+    F: Fn(usize, &mut [f32]) + Sync + Send,
+{
+    use std::mem::MaybeUninit;
+    let mut v: Vec<f32> = Vec::with_capacity(n);
+    for_each_chunk_mut(&mut v.spare_capacity_mut()[..n], chunk, |i, c: &mut [MaybeUninit<f32>]| {
+        c.fill(MaybeUninit::new(0.0));
+        // SAFETY: every element of `c` was initialised just above, and `MaybeUninit<f32>` has the
+        // layout of `f32`.
+        let c = unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) };
+        f(i, c);
+    });
+    // SAFETY: the chunks cover `0..n`, and each was initialised.
+    unsafe { v.set_len(n) };
+    v
+}
+
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
 ///
 /// A big `vec!` of zeros is one `calloc`: once the allocator reuses freed memory (see
@@ -272,6 +296,25 @@ mod tests {
             let v: Vec<u64> = (0..100_000u64).collect();
             let m = map_chunks(&v, |x| x + 1);
             assert!(m.iter().enumerate().all(|(i, &x)| x == i as u64 + 1));
+        }
+        set_num_threads(2);
+    }
+
+    #[test]
+    fn zeroed_chunks_hands_out_zeros_and_keeps_what_each_chunk_wrote() {
+        for t in [1, 2, 3] {
+            set_num_threads(t);
+            for (n, chunk) in [(0usize, 4usize), (1, 4), (10, 3), (1 << 19, 1000)] {
+                let v = zeroed_chunks(n, chunk, |i, c| {
+                    assert!(c.iter().all(|&x| x == 0.0), "chunk {i} not zeroed");
+                    assert!(c.len() == chunk || (i + 1) * chunk >= n, "chunk {i} short");
+                    if i % 2 == 0 {
+                        c.iter_mut().enumerate().for_each(|(j, x)| *x = (i * chunk + j) as f32);
+                    }
+                });
+                assert_eq!(v.len(), n);
+                assert!(v.iter().enumerate().all(|(j, &x)| x == if (j / chunk) % 2 == 0 { j as f32 } else { 0.0 }));
+            }
         }
         set_num_threads(2);
     }
