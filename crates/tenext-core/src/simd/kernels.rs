@@ -322,9 +322,37 @@ pub(super) fn norm_act_rows<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma:
     if c == 0 {
         return;
     }
-    let inv_c = 1.0 / c as f32;
+    for (r, row_out) in out.chunks_exact_mut(c).enumerate() {
+        // In place, each element is read before it is written: no copy of the row (a copy into a
+        // scratch row stalled the vector loads that read it back, about 100 cycles a row).
+        let row: &[f32] = match inp {
+            Some(x) => &x[r * c..(r + 1) * c],
+            None => row_out,
+        };
+        let (mean, rstd) = row_stats(row, eps);
+        finish_row::<ACT>(inp.map(|x| &x[r * c..(r + 1) * c]), row_out, mean, rstd, gamma, beta, residual.map(|v| &v[r * c..(r + 1) * c]));
+    }
+}
+
+/// `(mean, 1 / sqrt(biased variance + eps))` of one row: lane sums (`lane_sum`), the first for
+/// the mean, the second of squared deviations from it. AVX-512 computes the same numbers for 16
+/// rows at a time (`x86::norm_act_rows_avx512`) and must follow these operations exactly.
+#[inline(always)]
+pub(super) fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
+    let inv_c = 1.0 / row.len() as f32;
+    let mean = lane_sum(row, |v| v) * inv_c;
+    let var = lane_sum(row, |v| (v - mean) * (v - mean)) * inv_c;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// One row's normalisation, activation and residual add, given its statistics: `out = act((v -
+/// mean) * rstd * gamma + beta) + residual`, `v` from `inp` or (when `None`) from `row_out` itself.
+#[inline(always)]
+pub(super) fn finish_row<const ACT: u8>(inp: Option<&[f32]>, row_out: &mut [f32], mean: f32, rstd: f32, gamma: &[f32], beta: &[f32],
+                                        residual: Option<&[f32]>) {
+    let c = row_out.len();
     let (gamma, beta) = (&gamma[..c], &beta[..c]);
-    let y_of = |v: f32, mean: f32, rstd: f32, g: f32, b: f32| {
+    let y_of = |v: f32, g: f32, b: f32| {
         let y = ((v - mean) * rstd).mul_add(g, b);
         match ACT {
             ACT_RELU => {
@@ -338,33 +366,22 @@ pub(super) fn norm_act_rows<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma:
             _ => y,
         }
     };
-    for (r, row_out) in out.chunks_exact_mut(c).enumerate() {
-        // In place, each element is read before it is written: no copy of the row (a copy into a
-        // scratch row stalled the vector loads that read it back, about 100 cycles a row).
-        let row: &[f32] = match inp {
-            Some(x) => &x[r * c..(r + 1) * c],
-            None => row_out,
-        };
-        let mean = lane_sum(row, |v| v) * inv_c;
-        let var = lane_sum(row, |v| (v - mean) * (v - mean)) * inv_c;
-        let rstd = 1.0 / (var + eps).sqrt();
-        // zipped iterators of equal length: no bounds checks, so the loops vectorise
-        match inp {
-            Some(x) => {
-                for ((o, &v), (&g, &b)) in row_out.iter_mut().zip(&x[r * c..(r + 1) * c]).zip(gamma.iter().zip(beta)) {
-                    *o = y_of(v, mean, rstd, g, b);
-                }
-            }
-            None => {
-                for (o, (&g, &b)) in row_out.iter_mut().zip(gamma.iter().zip(beta)) {
-                    *o = y_of(*o, mean, rstd, g, b);
-                }
+    // zipped iterators of equal length: no bounds checks, so the loops vectorise
+    match inp {
+        Some(x) => {
+            for ((o, &v), (&g, &b)) in row_out.iter_mut().zip(&x[..c]).zip(gamma.iter().zip(beta)) {
+                *o = y_of(v, g, b);
             }
         }
-        if let Some(res) = residual {
-            for (o, &v) in row_out.iter_mut().zip(&res[r * c..(r + 1) * c]) {
-                *o += v;
+        None => {
+            for (o, (&g, &b)) in row_out.iter_mut().zip(gamma.iter().zip(beta)) {
+                *o = y_of(*o, g, b);
             }
+        }
+    }
+    if let Some(res) = residual {
+        for (o, &v) in row_out.iter_mut().zip(&res[..c]) {
+            *o += v;
         }
     }
 }

@@ -172,8 +172,12 @@ mod tests {
     fn norm_act_twins_agree_bitwise_and_match_a_float64_reference() {
         let mut rng = Lcg::new(11);
         for &c in &[1usize, 3, 8, 16, 24, 31, 96, 256] {
-            let n = 9;
-            let x: Vec<f32> = (0..n * c).map(|_| rng.uniform(-4.0, 4.0)).collect();
+            // 37 rows: two groups of 16 (AVX-512 computes their statistics together) and 5 more;
+            // row 3 is all -0.0 and row 20 constant (zero variance: the epsilon alone)
+            let n = 37;
+            let mut x: Vec<f32> = (0..n * c).map(|_| rng.uniform(-4.0, 4.0)).collect();
+            x[3 * c..4 * c].fill(-0.0);
+            x[20 * c..21 * c].fill(2.5);
             let gamma = rand_vec(&mut rng, c);
             let beta = rand_vec(&mut rng, c);
             let res = rand_vec(&mut rng, n * c);

@@ -43,7 +43,116 @@ pub(super) unsafe fn outer_acc_avx2(x: &[f32], cin: usize, g: &[f32], cout: usiz
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn norm_act_rows_avx512<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
                                                         residual: Option<&[f32]>, out: &mut [f32]) {
-    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out)
+    if c == 0 {
+        return;
+    }
+    let n_rows = out.len() / c;
+    let groups = n_rows / 16;
+    for g in 0..groups {
+        let rows = g * 16 * c..(g + 1) * 16 * c;
+        let (mean, rstd) = {
+            let src: &[f32] = match inp {
+                Some(x) => &x[rows.clone()],
+                None => &out[rows.clone()],
+            };
+            // SAFETY: this function's own contract (AVX-512F) is the helper's only one.
+            unsafe { row_stats16(src, c, eps) }
+        };
+        for r in 0..16 {
+            let at = (g * 16 + r) * c..(g * 16 + r + 1) * c;
+            kernels::finish_row::<ACT>(inp.map(|x| &x[at.clone()]), &mut out[at.clone()], mean[r], rstd[r], gamma, beta,
+                                       residual.map(|v| &v[at.clone()]));
+        }
+    }
+    let done = groups * 16 * c;
+    kernels::norm_act_rows::<ACT>(inp.map(|x| &x[done..]), c, gamma, beta, eps, residual.map(|v| &v[done..]), &mut out[done..])
+}
+
+/// `kernels::row_stats` of 16 consecutive rows of `c` values (`rows.len() >= 16 c`), bitwise the
+/// same. Per row that is two lane sums, each finished by a fixed tree of horizontal adds (lane
+/// `t` plus lane `t + 8`, then `t + 4`, ...) that leaves one value in a whole register, and a
+/// scalar square root and division: about 45 cycles a row of dependent latency for rows of 16-32
+/// values. Here the trees of 16 rows run together as a transpose-and-add (each level adds the
+/// same pairs of lanes, two or four rows per register), and the square roots and divisions as one
+/// vector each.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn row_stats16(rows: &[f32], c: usize, eps: f32) -> ([f32; 16], [f32; 16]) {
+    use std::arch::x86_64::*;
+    assert!(c > 0 && rows.len() >= 16 * c, "16 rows of c values");
+    let inv_c = 1.0 / c as f32;
+    // SAFETY: `rows` holds 16 rows of `c` values (checked above), which is `lane_sums16`'s contract.
+    unsafe {
+        let p = rows.as_ptr();
+        let mean = _mm512_mul_ps(lane_sums16(p, c, |v, _| v), _mm512_set1_ps(inv_c));
+        let mut m = [0f32; 16];
+        _mm512_storeu_ps(m.as_mut_ptr(), mean);
+        let var = _mm512_mul_ps(
+            lane_sums16(p, c, |v, r| {
+                let d = _mm512_sub_ps(v, _mm512_set1_ps(m[r]));
+                _mm512_mul_ps(d, d)
+            }),
+            _mm512_set1_ps(inv_c),
+        );
+        let rstd = _mm512_div_ps(_mm512_set1_ps(1.0), _mm512_sqrt_ps(_mm512_add_ps(var, _mm512_set1_ps(eps))));
+        let mut out = [0f32; 16];
+        _mm512_storeu_ps(out.as_mut_ptr(), rstd);
+        (m, out)
+    }
+}
+
+/// `kernels::lane_sum` of `f(v, row)` over 16 rows of `c` values from `p`, one register per row,
+/// then their 16 tree sums in one register: onto +0.0 chunk by chunk, then the remainder into the
+/// first lanes (the masked add leaves the other lanes as they are), exactly as the portable code.
+///
+/// # Safety
+/// Only inlined into AVX-512F code; `p` must point to 16 rows of `c` values.
+#[inline(always)]
+unsafe fn lane_sums16(p: *const f32, c: usize, f: impl Fn(std::arch::x86_64::__m512, usize) -> std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    let (full, rem) = (c / 16, c % 16);
+    let tail: __mmask16 = ((1u32 << rem) - 1) as __mmask16;
+    // SAFETY: the caller's contract: every load stays inside row `r` (`r c .. (r + 1) c`).
+    unsafe {
+        let mut acc = [_mm512_setzero_ps(); 16];
+        for (r, a) in acc.iter_mut().enumerate() {
+            let row = p.add(r * c);
+            for j in 0..full {
+                *a = _mm512_add_ps(*a, f(_mm512_loadu_ps(row.add(16 * j)), r));
+            }
+            if rem > 0 {
+                *a = _mm512_mask_add_ps(*a, tail, *a, f(_mm512_maskz_loadu_ps(tail, row.add(16 * full)), r));
+            }
+        }
+        tree16(acc)
+    }
+}
+
+/// `kernels::lane_tree` of 16 registers at once: lane `r` of the result is register `r`'s tree sum.
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn tree16(acc: [std::arch::x86_64::__m512; 16]) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    // level 1 (t + 8): [A0..7 | B0..7] + [A8..15 | B8..15], rows 2i and 2i + 1 in 256-bit halves
+    let mut l1 = [_mm512_setzero_ps(); 8];
+    for (i, v) in l1.iter_mut().enumerate() {
+        let (a, b) = (acc[2 * i], acc[2 * i + 1]);
+        *v = _mm512_add_ps(_mm512_shuffle_f32x4::<0b01_00_01_00>(a, b), _mm512_shuffle_f32x4::<0b11_10_11_10>(a, b));
+    }
+    // level 2 (t + 4): 128-bit lanes hold rows 4j .. 4j + 3, four values each
+    let mut l2 = [_mm512_setzero_ps(); 4];
+    for (j, v) in l2.iter_mut().enumerate() {
+        let (a, b) = (l1[2 * j], l1[2 * j + 1]);
+        *v = _mm512_add_ps(_mm512_shuffle_f32x4::<0b10_00_10_00>(a, b), _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b));
+    }
+    // level 3 (t + 2): within each 128-bit lane L, [row 4j + L: 2 values, row 4k + L: 2 values]
+    let l3 = |a: __m512, b: __m512| _mm512_add_ps(_mm512_shuffle_ps::<0b01_00_01_00>(a, b), _mm512_shuffle_ps::<0b11_10_11_10>(a, b));
+    let (x0, x1) = (l3(l2[0], l2[1]), l3(l2[2], l2[3]));
+    // level 4 (t + 1): lane 4 L + i holds row 4 i + L
+    let s = _mm512_add_ps(_mm512_shuffle_ps::<0b10_00_10_00>(x0, x1), _mm512_shuffle_ps::<0b11_01_11_01>(x0, x1));
+    // back to row order: row r sits in lane 4 (r % 4) + r / 4
+    _mm512_permutexvar_ps(_mm512_set_epi32(15, 11, 7, 3, 14, 10, 6, 2, 13, 9, 5, 1, 12, 8, 4, 0), s)
 }
 
 /// # Safety
