@@ -186,6 +186,65 @@ def test_strided_and_transposed_conv_norm_act_fused_equal_the_module_path() -> N
     _close(fast, ref)
 
 
+def test_up_step_with_the_next_reduce_in_its_pass_equals_up_step_then_reduce() -> None:
+    """`ConvNormAct.forward_then`: the next block's reduce Linear + LayerNorm in the up-step's own pass, bitwise."""
+    coarse = _cloud(15, 32, n=6000)
+    down = ConvNormAct(tn.Conv3d(32, 32, 2, stride=2), tn.LayerNorm(32), tn.ReLU())
+    up = _randomise(ConvNormAct(tn.ConvTranspose3d(32, 24, 2, stride=2), tn.LayerNorm(24), tn.ReLU()), 16)
+    block = _randomise(TeNextBlock(24, 24, kernel_size=3), 17)
+    with torch.no_grad():
+        low = down(coarse)
+        pair = up.forward_then(low, block.reduce, block.reduce_norm)
+        assert pair is not None
+        h, reduced = pair
+        h_alone = up(low)
+        assert torch.equal(h.feats, h_alone.feats)
+        assert torch.equal(reduced, _fused.linear(h_alone.feats, block.reduce, block.reduce_norm))
+        assert torch.equal(block._forward_fused(h, reduced=reduced).feats, block._forward_fused(h_alone).feats)
+    with torch.enable_grad():
+        assert up.forward_then(low, block.reduce, block.reduce_norm) is None  # autograd: the module path
+
+
+def test_the_network_with_its_up_steps_fused_equals_it_without(monkeypatch) -> None:  # noqa: ANN001
+    from tenext.models import load_default
+
+    model = load_default().eval()
+    rng = np.random.default_rng(9)
+    x = SparseTensor.from_points([rng.uniform(-8, 8, (8000, 3)).astype(np.float32)], 0.2)
+    calls = []
+    real = ConvNormAct.forward_then
+
+    def counted(self, *a):  # noqa: ANN001, ANN202
+        calls.append(1)
+        return real(self, *a)
+
+    monkeypatch.setattr(ConvNormAct, "forward_then", counted)
+    with torch.no_grad():
+        fused = model(x).feats
+    assert len(calls) == 2  # the two decoder stages without a skip
+    monkeypatch.setattr(ConvNormAct, "forward_then", lambda self, *a: None)
+    with torch.no_grad():
+        plain = model(x).feats
+    assert torch.equal(fused, plain)
+
+
+def test_conv_plan_then_rejects_bad_arguments() -> None:
+    x = _cloud(18, 4)
+    plan = x.manager.kernel_map(1, 1, 3, 1, False).plan(len(x))
+    f, w = x.feats.numpy(), np.ones((27, 4, 8), np.float32)
+    g, b = np.ones(8, np.float32), np.zeros(8, np.float32)
+    with pytest.raises(ValueError, match="need then_weight"):
+        plan.forward(f, w, gamma=g, beta=b, then_bias=np.ones(3, np.float32))
+    with pytest.raises(ValueError, match="the convolution's own norm"):
+        plan.forward(f, w, then_weight=np.ones((8, 3), np.float32))
+    with pytest.raises(ValueError, match="then_weight has shape"):
+        plan.forward(f, w, gamma=g, beta=b, then_weight=np.ones((7, 3), np.float32))
+    with pytest.raises(ValueError):
+        plan.forward(f, w, gamma=g, beta=b, then_weight=np.ones((8, 3), np.float32), then_bias=np.ones(2, np.float32))
+    h, y = plan.forward(f, w, gamma=g, beta=b, then_weight=np.ones((8, 3), np.float32))
+    assert h.shape == (len(x), 8) and y.shape == (len(x), 3)
+
+
 def test_fused_conv_norm_rejects_half_a_norm() -> None:
     x = _cloud(14, 4)
     conv = tn.Conv3d(4, 8, 3)

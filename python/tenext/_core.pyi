@@ -125,7 +125,14 @@ class ConvPlan:
         beta: npt.NDArray[np.float32] | None = None,
         eps: float = 1e-5,
         act: str = "identity",
-    ) -> npt.NDArray[np.float32]: ...
+        then_weight: npt.NDArray[np.float32] | None = None,
+        then_bias: npt.NDArray[np.float32] | None = None,
+        then_gamma: npt.NDArray[np.float32] | None = None,
+        then_beta: npt.NDArray[np.float32] | None = None,
+        then_eps: float = 1e-5,
+        then_act: str = "identity",
+    ) -> npt.NDArray[np.float32] | tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        """With ``then_weight``: ``(h, then(h))``, the next Linear (+ norm) applied in the same pass."""
     def backward_features(
         self, grad_out: npt.NDArray[np.float32], weight: npt.NDArray[np.float32]
     ) -> npt.NDArray[np.float32]: ...

@@ -45,6 +45,21 @@ struct Blocked {
     dst_once: bool,
 }
 
+/// A per-row Linear (then optionally LayerNorm + activation) applied to each block of a
+/// convolution's output while it is in cache ([`ConvPlan::forward_norm_then`]): the next layer's
+/// first step when it reads only this output (a TE-NeXt block's reduce after a decoder's up-step).
+#[derive(Debug, Clone, Copy)]
+pub struct ThenLinear<'a> {
+    /// `(c_conv_out, c)` row-major (the transpose of `torch.nn.Linear.weight`).
+    pub weight: &'a [f32],
+    /// Output columns.
+    pub c: usize,
+    /// `c` values, or none.
+    pub bias: Option<&'a [f32]>,
+    /// LayerNorm + activation over the `c` columns, or none.
+    pub norm: Option<RowNorm<'a>>,
+}
+
 /// A kernel map prepared for the fused convolution kernels (see the module docs).
 #[derive(Debug, Clone)]
 pub struct ConvPlan {
@@ -211,6 +226,28 @@ impl Blocked {
     }
 }
 
+impl Blocked {
+    /// [`run`](Self::run) with `norm`, then `then` on each normalised block: both outputs.
+    #[allow(clippy::too_many_arguments)]
+    fn run_then(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: &RowNorm<'_>, then: &ThenLinear<'_>) -> (Vec<f32>, Vec<f32>) {
+        if cb == 0 || self.n_dst == 0 || then.c == 0 {
+            let h = self.run(isa, a, ca, w, cb, Some(norm));
+            return (h, vec![0.0; self.n_dst * then.c]);
+        }
+        let kw = ca * cb;
+        parallel::zeroed_chunks2(self.n_dst * cb, self.rows_per_block * cb, self.n_dst * then.c, self.rows_per_block * then.c, |b, block, next| {
+            let base = b * self.rows_per_block;
+            for s in self.block_ptr[b]..self.block_ptr[b + 1] {
+                let k = self.seg_k[s] as usize;
+                let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
+                simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+            }
+            simd::norm_act_rows(isa, norm.act, None, cb, norm.gamma, norm.beta, norm.eps, None, block);
+            crate::dense::linear_rows(isa, block, cb, then.weight, then.c, then.bias, then.norm.as_ref(), next);
+        })
+    }
+}
+
 impl ConvPlan {
     /// Prepares a kernel map (`in_idx`, `out_idx`, `offset_ptr` as in [`crate::KernelMap`]) between
     /// `n_in` input rows and `n_out` output rows.
@@ -356,6 +393,36 @@ impl ConvPlan {
         self.check_weight(weight, c_in, c_out)?;
         crate::dense::check_norm(norm, c_out)?;
         Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, Some(norm)))
+    }
+
+    /// [`forward_norm`](Self::forward_norm), then `then` (a Linear, optionally LayerNorm +
+    /// activation) on every normalised output row in the same pass: `(h, then(h))`. Bitwise the
+    /// same as `forward_norm` followed by [`crate::linear`] on its output, without reading `h`
+    /// back from memory.
+    ///
+    /// ```
+    /// use tenext_core::{linear, Activation, ConvPlan, RowNorm, ThenLinear};
+    /// let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+    /// let w = [1.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 2.0]; // K = 2, C = 2
+    /// let norm = RowNorm { gamma: &[1.0, 1.0], beta: &[0.0, 0.0], eps: 1e-5, act: Activation::Relu };
+    /// let then = ThenLinear { weight: &[1.0, 2.0], c: 1, bias: Some(&[0.5]), norm: None };
+    /// let (h, y) = plan.forward_norm_then(&[1.0, 2.0, 3.0, 4.0], &w, 2, 2, &norm, &then).unwrap();
+    /// assert_eq!(y, linear(&h, 1, 2, &[1.0, 2.0], 1, Some(&[0.5]), None, None, None).unwrap());
+    /// ```
+    pub fn forward_norm_then(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize, norm: &RowNorm<'_>, then: &ThenLinear<'_>)
+                             -> Result<(Vec<f32>, Vec<f32>)> {
+        check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
+        self.check_weight(weight, c_in, c_out)?;
+        crate::dense::check_norm(norm, c_out)?;
+        check_matrix_len("then weight", then.weight.len(), c_out, then.c)?;
+        if let Some(b) = then.bias {
+            crate::error::check_len("then bias", b.len(), then.c)?;
+        }
+        if let Some(nm) = &then.norm {
+            crate::dense::check_norm(nm, then.c)?;
+        }
+        crate::error::rows_times("then output", self.n_out, then.c)?;
+        Ok(self.fwd.run_then(Isa::detect(), feats, c_in, weight, c_out, norm, then))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `feats`:
@@ -585,6 +652,35 @@ mod tests {
             assert!(matches!(plan.forward_norm(&x, &w, ci, co, &bad), Err(Error::InvalidArgument(_))));
         }
         crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn forward_norm_then_equals_forward_norm_then_linear_bitwise() {
+        use crate::dense::{linear, Activation};
+        let mut rng = Lcg::new(14);
+        for (case, ci, co, c2) in [(transposed_case(1), 40, 96, 24), (scan_case(3), 16, 24, 8), (strided_case(), 8, 32, 1)] {
+            let k_n = case.ptr.len() - 1;
+            let plan = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
+            let (x, w) = (rand_vec(&mut rng, case.n_in * ci), rand_vec(&mut rng, k_n * ci * co));
+            let (g, b) = (rand_vec(&mut rng, co), rand_vec(&mut rng, co));
+            let (w2, b2, g2, beta2) = (rand_vec(&mut rng, co * c2), rand_vec(&mut rng, c2), rand_vec(&mut rng, c2), rand_vec(&mut rng, c2));
+            let norm = RowNorm { gamma: &g, beta: &b, eps: 1e-5, act: Activation::Relu };
+            for (bias, norm2) in [(None, None), (Some(&b2[..]), Some(RowNorm { gamma: &g2, beta: &beta2, eps: 1e-5, act: Activation::Gelu }))] {
+                let then = ThenLinear { weight: &w2, c: c2, bias, norm: norm2 };
+                for t in [1, 2, 3] {
+                    crate::set_num_threads(t);
+                    let (h, y) = plan.forward_norm_then(&x, &w, ci, co, &norm, &then).unwrap();
+                    let h_alone = plan.forward_norm(&x, &w, ci, co, &norm).unwrap();
+                    assert_eq!(h, h_alone, "h, {t} threads");
+                    assert_eq!(y, linear(&h_alone, case.n_out, co, &w2, c2, bias, norm2.as_ref(), None, None).unwrap(), "then, {t} threads");
+                }
+            }
+        }
+        crate::set_num_threads(2);
+        let plan = ConvPlan::new(&[0, 1], &[0, 0], &[0, 1, 2], 2, 1).unwrap();
+        let norm = RowNorm { gamma: &[1.0, 1.0], beta: &[0.0, 0.0], eps: 1e-5, act: Activation::Identity };
+        let then = ThenLinear { weight: &[1.0, 2.0, 3.0], c: 1, bias: None, norm: None };
+        assert!(plan.forward_norm_then(&[1.0, 2.0, 3.0, 4.0], &[0.0; 8], 2, 2, &norm, &then).is_err(), "a then weight of the wrong size");
     }
 
     #[test]

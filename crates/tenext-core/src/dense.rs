@@ -176,6 +176,26 @@ pub fn linear_parts(parts: &[LinearPart<'_>], n_rows: usize, c_out: usize, bias:
     Ok(out)
 }
 
+/// `out = norm(x @ weight + bias)` for the rows of one block in cache: `x` has `c_in` values per
+/// row, `out` (zeroed) `c_out`. The same operations per row as [`linear`] with one part, so the
+/// same bits (each row's result depends only on that row).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear_rows(isa: Isa, x: &[f32], c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
+                          out: &mut [f32]) {
+    if c_out == 0 || c_in == 0 {
+        return;
+    }
+    let rows = out.len() / c_out;
+    if let Some(bias) = bias {
+        out.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
+    }
+    let local: Vec<u32> = (0..rows as u32).collect();
+    simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &local, &local, 0, out);
+    if let Some(nm) = norm {
+        simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, None, out);
+    }
+}
+
 /// `y = norm(x)`, then (if given) `y += residual`; `x` and `residual` are `(n_rows, c)` row-major.
 ///
 /// ```

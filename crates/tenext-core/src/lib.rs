@@ -54,7 +54,7 @@ mod voxelize;
 #[cfg(any(test, feature = "test-utils"))]
 pub mod test_utils;
 
-pub use conv::ConvPlan;
+pub use conv::{ConvPlan, ThenLinear};
 pub use dense::{layer_norm, linear, linear_parts, Activation, Head, LinearPart, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};

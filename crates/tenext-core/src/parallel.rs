@@ -235,6 +235,39 @@ where
     v
 }
 
+/// Two new vectors built block by block as [`zeroed_chunks`] builds one: block `b` is chunk `b` of
+/// each (`chunk_a` and `chunk_b` values), zeroed by the thread that then runs `f(block, chunk_a, chunk_b)`.
+/// `n_a / chunk_a` and `n_b / chunk_b` must give the same number of blocks.
+#[allow(unsafe_code)]
+pub(crate) fn zeroed_chunks2<F>(n_a: usize, chunk_a: usize, n_b: usize, chunk_b: usize, f: F) -> (Vec<f32>, Vec<f32>)
+where
+    F: Fn(usize, &mut [f32], &mut [f32]) + Sync + Send,
+{
+    use std::mem::MaybeUninit;
+    let (chunk_a, chunk_b) = (chunk_a.max(1), chunk_b.max(1));
+    assert_eq!(n_a.div_ceil(chunk_a), n_b.div_ceil(chunk_b), "both outputs need the same number of blocks");
+    let (mut va, mut vb): (Vec<f32>, Vec<f32>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
+    type Pair<'a> = (&'a mut [MaybeUninit<f32>], &'a mut [MaybeUninit<f32>]);
+    let blocks: Vec<Pair<'_>> =
+        va.spare_capacity_mut()[..n_a].chunks_mut(chunk_a).zip(vb.spare_capacity_mut()[..n_b].chunks_mut(chunk_b)).collect();
+    for_each_owned(blocks, |i, (a, b)| {
+        a.fill(MaybeUninit::new(0.0));
+        b.fill(MaybeUninit::new(0.0));
+        // SAFETY: every element of `a` and `b` was initialised just above, and `MaybeUninit<f32>`
+        // has the layout of `f32`.
+        let (a, b) = unsafe {
+            (std::slice::from_raw_parts_mut(a.as_mut_ptr().cast::<f32>(), a.len()), std::slice::from_raw_parts_mut(b.as_mut_ptr().cast::<f32>(), b.len()))
+        };
+        f(i, a, b);
+    });
+    // SAFETY: the chunks cover `0..n_a` and `0..n_b`, and each was initialised.
+    unsafe {
+        va.set_len(n_a);
+        vb.set_len(n_b);
+    }
+    (va, vb)
+}
+
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
 ///
 /// A big `vec!` of zeros is one `calloc`: once the allocator reuses freed memory (see

@@ -54,8 +54,11 @@ impl PyConvPlan {
     }
 
     /// The convolution; with `gamma` and `beta`, then LayerNorm + `act` on every output row in the
-    /// same pass (inference).
-    #[pyo3(signature = (feats, weight, *, gamma = None, beta = None, eps = 1e-5, act = "identity"))]
+    /// same pass (inference). With `then_weight` (`(C_out, C_then)`, and optionally `then_bias`,
+    /// `then_gamma` / `then_beta` / `then_eps` / `then_act`), also that Linear (+ LayerNorm +
+    /// activation) on each normalised row in the same pass, and the result is the pair `(h, then(h))`.
+    #[pyo3(signature = (feats, weight, *, gamma = None, beta = None, eps = 1e-5, act = "identity", then_weight = None, then_bias = None,
+                        then_gamma = None, then_beta = None, then_eps = 1e-5, then_act = "identity"))]
     #[allow(clippy::too_many_arguments)]
     fn forward<'py>(
         &self,
@@ -66,7 +69,13 @@ impl PyConvPlan {
         beta: Option<&Bound<'py, PyAny>>,
         eps: f32,
         act: &str,
-    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        then_weight: Option<&Bound<'py, PyAny>>,
+        then_bias: Option<&Bound<'py, PyAny>>,
+        then_gamma: Option<&Bound<'py, PyAny>>,
+        then_beta: Option<&Bound<'py, PyAny>>,
+        then_eps: f32,
+        then_act: &str,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let f = extract_2d::<f32>(feats, "feats", "float32 (N_in, C_in)")?;
         let w = extract_3d(weight, "weight", "float32 (K, C_in, C_out)")?;
         let (fs, [_, ci]) = matrix(&f, "feats")?;
@@ -76,11 +85,34 @@ impl PyConvPlan {
         }
         let act = crate::dense::activation(act)?;
         let arrays = crate::dense::norm_arrays(gamma, beta, act)?;
-        let out = match crate::dense::row_norm(&arrays, eps, act)? {
-            None => core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?,
-            Some(norm) => core(py.detach(|| self.inner.forward_norm(fs, ws, ci, co, &norm)))?,
+        let norm = crate::dense::row_norm(&arrays, eps, act)?;
+        let Some(tw) = then_weight else {
+            if then_bias.is_some() || then_gamma.is_some() || then_beta.is_some() {
+                return Err(PyValueError::new_err("then_bias / then_gamma / then_beta need then_weight"));
+            }
+            let out = match norm {
+                None => core(py.detach(|| self.inner.forward(fs, ws, ci, co)))?,
+                Some(norm) => core(py.detach(|| self.inner.forward_norm(fs, ws, ci, co, &norm)))?,
+            };
+            return Ok(vec_to_numpy_shaped(py, out, [self.inner.n_out(), co])?.into_any());
         };
-        vec_to_numpy_shaped(py, out, [self.inner.n_out(), co])
+        let Some(norm) = norm else {
+            return Err(PyValueError::new_err("then_weight needs the convolution's own norm (gamma and beta)"));
+        };
+        let tw = extract_2d::<f32>(tw, "then_weight", "float32 (C_out, C_then)")?;
+        let (tws, [tr, tc]) = matrix(&tw, "then_weight")?;
+        if tr != co {
+            return Err(shape_mismatch("then_weight", &[tr, tc], &format!("({co}, C_then)")));
+        }
+        let tb = then_bias.map(|b| extract_1d::<f32>(b, "then_bias", "float32 (C_then,)")).transpose()?;
+        let tb = tb.as_ref().map(|b| slice(b, "then_bias")).transpose()?;
+        let then_act = crate::dense::activation(then_act)?;
+        let then_arrays = crate::dense::norm_arrays(then_gamma, then_beta, then_act)?;
+        let then = tenext_core::ThenLinear { weight: tws, c: tc, bias: tb, norm: crate::dense::row_norm(&then_arrays, then_eps, then_act)? };
+        let (h, y) = core(py.detach(|| self.inner.forward_norm_then(fs, ws, ci, co, &norm, &then)))?;
+        let h = vec_to_numpy_shaped(py, h, [self.inner.n_out(), co])?;
+        let y = vec_to_numpy_shaped(py, y, [self.inner.n_out(), tc])?;
+        Ok((h, y).into_pyobject(py)?.into_any())
     }
 
     fn backward_features<'py>(&self, py: Python<'py>, grad_out: &Bound<'py, PyAny>, weight: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {

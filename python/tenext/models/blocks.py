@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import torch
 from torch import nn
 
 import tenext.nn as tn
@@ -79,19 +80,24 @@ class TeNextBlock(nn.Module):
         drop_active = self.training and self.drop_path.p > 0
         return not drop_active and _fused.use_fast_path(x.feats, self.reduce.weight)
 
-    def _forward_fused(self, x: SparseTensor, head: tn.Linear | None = None, more: SparseTensor | None = None) -> SparseTensor:
+    def _forward_fused(self, x: SparseTensor, head: tn.Linear | None = None, more: SparseTensor | None = None,
+                       reduced: torch.Tensor | None = None) -> SparseTensor:
         """The same block under inference in four core calls: Linear+LN, conv, (Linear+LN), Linear+LN+GELU+add.
 
         With ``head`` (the network's next layer, a Linear), the last call also applies it and the
         head's output is returned instead of the block's. With ``more`` (a U-Net skip on the same
         sites), the block's input is ``cat(x, more)`` without building it: only the two Linears read
-        the input, so this needs the projection shortcut.
+        the input, so this needs the projection shortcut. ``reduced`` is the first call's result
+        when the previous layer already computed it in its own pass (`ConvNormAct.forward_then`).
         """
         f = x.feats
         extra = None if more is None else more.feats
         if extra is not None and self.shortcut is None:
             raise ValueError("a block without a projection shortcut adds its input itself: concatenate first")
-        h = self.conv(x.replace(_fused.linear(f, self.reduce, self.reduce_norm, more=extra))).feats
+        if reduced is not None and extra is not None:
+            raise ValueError("a precomputed reduce output cannot take a skip input as well")
+        r = reduced if reduced is not None else _fused.linear(f, self.reduce, self.reduce_norm, more=extra)
+        h = self.conv(x.replace(r)).feats
         skip = f if self.shortcut is None else _fused.linear(f, self.shortcut[0], self.shortcut[1], more=extra)
         return x.replace(_fused.linear(h, self.expand, self.expand_norm, act="gelu", residual=skip, head=head))
 

@@ -69,14 +69,35 @@ class ConvNormAct(nn.Sequential):
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
         """Convolve, then normalise and activate."""
         conv, norm, act = self
-        if isinstance(norm, tn.LayerNorm) and conv.bias is None and _fused.use_fast_path(x.feats, conv.weight):
-            params, name = _fused.norm_params(norm), _fused.activation_name(act)
-            if params is not None and name is not None:
-                return conv.forward_norm_act(x, params, name)  # the norm in the conv's own pass
+        fused = self._fused_params(x)
+        if fused is not None:
+            return conv.forward_norm_act(x, *fused)  # the norm in the conv's own pass
         h = conv(x)
         if isinstance(norm, tn.LayerNorm):
             return norm.forward_act(h, act)
         return act(norm(h))
+
+    def forward_then(self, x: SparseTensor, lin: nn.Module, lin_norm: nn.Module) -> tuple[SparseTensor, torch.Tensor] | None:
+        """``(self(x), lin_norm(lin(self(x))).feats)`` in one core pass, or ``None`` where the fused kernels do not apply.
+
+        The next layer's first step (a TE-NeXt block's reduce Linear + LayerNorm) then reads the
+        conv's output while it is in cache instead of from memory.
+        """
+        fused = self._fused_params(x)
+        if fused is None or not isinstance(lin, tn.Linear) or not isinstance(lin_norm, tn.LayerNorm):
+            return None
+        then_norm = _fused.norm_params(lin_norm)
+        if then_norm is None:
+            return None
+        return self[0].forward_norm_act_then(x, *fused, _fused.transposed_weight(lin), lin.bias, then_norm)
+
+    def _fused_params(self, x: SparseTensor) -> tuple[tuple[torch.Tensor, torch.Tensor, float], str] | None:
+        conv, norm, act = self
+        if isinstance(norm, tn.LayerNorm) and conv.bias is None and _fused.use_fast_path(x.feats, conv.weight):
+            params, name = _fused.norm_params(norm), _fused.activation_name(act)
+            if params is not None and name is not None:
+                return params, name
+        return None
 
 
 class SparseUNet(nn.Module):
@@ -145,19 +166,30 @@ class SparseUNet(nn.Module):
             h = stage(down(h))
             skips[h.stride] = h
         for i, (up, stage) in enumerate(zip(self.up, self.decoder, strict=True)):
-            h = up(h)
-            skip = skips[h.stride] if h.stride in self.cfg.skip_strides else None
-            h = self._decoder_stage(stage, h, skip, self.head if i == len(self.decoder) - 1 else None)
+            target = h.stride // up[0].stride
+            skip = skips[target] if target in self.cfg.skip_strides else None
+            reduced = None
+            first = stage[0] if len(stage) else None
+            pair = None
+            if skip is None and isinstance(first, TeNextBlock) and first.shortcut is None and first._fusable(h):
+                # the block reads only the up-step's output: its reduce runs in the up-step's pass
+                pair = up.forward_then(h, first.reduce, first.reduce_norm)
+            if pair is not None:
+                h, reduced = pair
+            else:
+                h = up(h)
+            h = self._decoder_stage(stage, h, skip, self.head if i == len(self.decoder) - 1 else None, reduced)
         return h
 
     def _decoder_stage(self, stage: nn.Sequential, h: SparseTensor, skip: SparseTensor | None,
-                       head: nn.Module | None) -> SparseTensor:
+                       head: nn.Module | None, reduced: torch.Tensor | None = None) -> SparseTensor:
         """One decoder stage on ``cat(h, skip)`` (or ``h``), then ``head`` if given.
 
-        Under inference two of its steps share passes: a TE-NeXt block with a projection shortcut
-        reads ``h`` and the skip as two inputs of its Linears (the concatenation is never built),
-        and a last TE-NeXt block applies a Linear head in its own last pass (its full-resolution
-        output never leaves the cache: only the logits are written).
+        Under inference three of its steps share passes: a TE-NeXt block with a projection shortcut
+        reads ``h`` and the skip as two inputs of its Linears (the concatenation is never built); a
+        first block without a skip or shortcut gets its reduce Linear's output (``reduced``) from
+        the up-step's pass; and a last TE-NeXt block applies a Linear head in its own last pass
+        (its full-resolution output never leaves the cache: only the logits are written).
         """
         blocks = list(stage)
         for j, block in enumerate(blocks):
@@ -165,7 +197,8 @@ class SparseUNet(nn.Module):
             if skip is not None and not (fused and block.shortcut is not None):
                 h, skip = cat(h, skip), None
             fused_head = head if fused and j == len(blocks) - 1 and isinstance(head, tn.Linear) else None
-            h = block._forward_fused(h, head=fused_head, more=skip) if fused else block(h)
+            given = reduced if j == 0 else None
+            h = block._forward_fused(h, head=fused_head, more=skip, reduced=given) if fused else block(h)
             skip = None
             if fused_head is not None:
                 return h

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from tenext.sparse.conv import MapTensors, sparse_conv
-from tenext.sparse.ops import fused_conv_forward, kernel_offsets
+from tenext.sparse.ops import fused_conv_forward, fused_conv_forward_then, kernel_offsets
 from tenext.sparse.tensor import SparseTensor
 
 __all__ = ["Conv3d", "ConvTranspose3d"]
@@ -55,6 +55,18 @@ class _SparseConvBase(nn.Module):
         out_stride, m = self._map(x)
         out = fused_conv_forward(m.plan(int(x.feats.shape[0])), x.feats, self.weight, norm=norm, act=act)
         return SparseTensor(out, x.manager.coords_torch(out_stride), out_stride, manager=x.manager)
+
+    def forward_norm_act_then(self, x: SparseTensor, norm: tuple[torch.Tensor, torch.Tensor, float], act: str,
+                              then_weight_t: torch.Tensor, then_bias: torch.Tensor | None = None,
+                              then_norm: tuple[torch.Tensor, torch.Tensor, float] | None = None,
+                              then_act: str = "identity") -> tuple[SparseTensor, torch.Tensor]:
+        """`forward_norm_act`, then the next Linear (``then_weight_t``: ``(C_out, C_then)``) + norm on its rows, one pass."""
+        if self.bias is not None:
+            raise ValueError("the fused conv-norm path has no bias")
+        out_stride, m = self._map(x)
+        h, y = fused_conv_forward_then(m.plan(int(x.feats.shape[0])), x.feats, self.weight, norm, act, then_weight_t,
+                                       then_bias=then_bias, then_norm=then_norm, then_act=then_act)
+        return SparseTensor(h, x.manager.coords_torch(out_stride), out_stride, manager=x.manager), y
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         """Convolve ``x``; the output lives on the coordinate set at the output stride."""

@@ -327,6 +327,25 @@ def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.
                                          beta=_f32_numpy(beta), eps=float(eps), act=act))
 
 
+def fused_conv_forward_then(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor,
+                            norm: tuple[torch.Tensor, torch.Tensor, float], act: str, then_weight_t: torch.Tensor, *,
+                            then_bias: torch.Tensor | None = None,
+                            then_norm: tuple[torch.Tensor, torch.Tensor, float] | None = None,
+                            then_act: str = "identity") -> tuple[torch.Tensor, torch.Tensor]:
+    """`fused_conv_forward` with ``norm``, then a Linear (+ norm) on each output row in the same pass: ``(h, then(h))``.
+
+    ``then_weight_t`` is ``(C_out, C_then)``; ``then_norm`` and ``then_act`` as in `fused_linear`.
+    Bitwise ``h`` and `fused_linear` of it, without reading ``h`` back from memory (no gradient).
+    """
+    gamma, beta, eps = norm
+    extra: dict = {"then_bias": None if then_bias is None else _f32_numpy(then_bias), "then_act": then_act}
+    if then_norm is not None:
+        extra.update(then_gamma=_f32_numpy(then_norm[0]), then_beta=_f32_numpy(then_norm[1]), then_eps=float(then_norm[2]))
+    h, y = plan.forward(_f32_numpy(feats), _f32_numpy(weight), gamma=_f32_numpy(gamma), beta=_f32_numpy(beta), eps=float(eps),
+                        act=act, then_weight=_f32_numpy(then_weight_t), **extra)
+    return torch.from_numpy(h), torch.from_numpy(y)
+
+
 def fused_conv_backward_features(plan: _core.ConvPlan, grad_out: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """The feature gradient of `fused_conv_forward`: ``(N_in, C_in)``."""
     return torch.from_numpy(plan.backward_features(_f32_numpy(grad_out), _f32_numpy(weight)))
