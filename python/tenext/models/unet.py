@@ -166,18 +166,14 @@ class SparseUNet(nn.Module):
             h = stage(down(h))
             skips[h.stride] = h
         for i, (up, stage) in enumerate(zip(self.up, self.decoder, strict=True)):
-            target = h.stride // up[0].stride
+            target = h.stride // up[0].stride  # the up-step's output stride
             skip = skips[target] if target in self.cfg.skip_strides else None
-            reduced = None
             first = stage[0] if len(stage) else None
             pair = None
             if skip is None and isinstance(first, TeNextBlock) and first.shortcut is None and first._fusable(h):
                 # the block reads only the up-step's output: its reduce runs in the up-step's pass
                 pair = up.forward_then(h, first.reduce, first.reduce_norm)
-            if pair is not None:
-                h, reduced = pair
-            else:
-                h = up(h)
+            h, reduced = pair if pair is not None else (up(h), None)
             h = self._decoder_stage(stage, h, skip, self.head if i == len(self.decoder) - 1 else None, reduced)
         return h
 

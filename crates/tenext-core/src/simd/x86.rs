@@ -2,6 +2,10 @@
 //! kernel body, so it is as safe as the body; it is `unsafe` because calling code compiled for
 //! instructions the CPU may lack is undefined behaviour, which the dispatcher in `mod.rs` rules
 //! out with `is_x86_feature_detected!` before every call.
+//!
+//! One piece is hand-written with `std::arch` intrinsics instead: the LayerNorm statistics of 16
+//! rows at a time (`row_stats16`), which performs the portable code's operations in its order
+//! and is compared with the scalar twin bit for bit in the tests.
 
 use super::kernels;
 
