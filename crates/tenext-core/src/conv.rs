@@ -211,22 +211,14 @@ impl Blocked {
         if cb == 0 || self.n_dst == 0 {
             return vec![0.0; self.n_dst * cb];
         }
-        let kw = ca * cb;
         parallel::zeroed_chunks(self.n_dst * cb, self.rows_per_block * cb, |b, block| {
-            let base = b * self.rows_per_block;
-            for s in self.block_ptr[b]..self.block_ptr[b + 1] {
-                let k = self.seg_k[s] as usize;
-                let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
-                simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
-            }
+            self.accumulate_block(isa, a, ca, w, cb, b, block);
             if let Some(nm) = norm {
                 simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block);
             }
         })
     }
-}
 
-impl Blocked {
     /// [`run`](Self::run) with `norm`, then `then` on each normalised block: both outputs.
     #[allow(clippy::too_many_arguments)]
     fn run_then(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: &RowNorm<'_>, then: &ThenLinear<'_>) -> (Vec<f32>, Vec<f32>) {
@@ -234,17 +226,22 @@ impl Blocked {
             let h = self.run(isa, a, ca, w, cb, Some(norm));
             return (h, vec![0.0; self.n_dst * then.c]);
         }
-        let kw = ca * cb;
         parallel::zeroed_chunks2(self.n_dst * cb, self.rows_per_block * cb, self.n_dst * then.c, self.rows_per_block * then.c, |b, block, next| {
-            let base = b * self.rows_per_block;
-            for s in self.block_ptr[b]..self.block_ptr[b + 1] {
-                let k = self.seg_k[s] as usize;
-                let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
-                simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
-            }
+            self.accumulate_block(isa, a, ca, w, cb, b, block);
             simd::norm_act_rows(isa, norm.act, None, cb, norm.gamma, norm.beta, norm.eps, None, block);
             crate::dense::linear_rows(isa, block, cb, then.weight, then.c, then.bias, then.norm.as_ref(), next);
         })
+    }
+
+    /// Block `b`'s rows of the product (`block` zeroed): every segment, offsets in ascending order.
+    #[allow(clippy::too_many_arguments)]
+    fn accumulate_block(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, b: usize, block: &mut [f32]) {
+        let (kw, base) = (ca * cb, b * self.rows_per_block);
+        for s in self.block_ptr[b]..self.block_ptr[b + 1] {
+            let k = self.seg_k[s] as usize;
+            let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
+            simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+        }
     }
 }
 
