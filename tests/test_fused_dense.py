@@ -287,23 +287,6 @@ def test_the_shipped_model_gives_the_same_probabilities_on_both_paths() -> None:
     torch.testing.assert_close(torch.sigmoid(fast), torch.sigmoid(ref), rtol=0, atol=1e-5)
 
 
-def test_the_cached_transposed_weight_follows_every_change_of_the_weight() -> None:
-    lin = tn.Linear(8, 4)
-    first = _fused.transposed_weight(lin)
-    assert _fused.transposed_weight(lin) is first and torch.equal(first, lin.weight.detach().T)
-    with torch.no_grad():
-        lin.weight.mul_(2.0)  # in place: the version counter moves
-    assert torch.equal(_fused.transposed_weight(lin), lin.weight.detach().T)
-    lin.load_state_dict({"weight": torch.full((4, 8), 3.0), "bias": torch.zeros(4)})
-    assert torch.equal(_fused.transposed_weight(lin), torch.full((8, 4), 3.0))
-    lin.weight = torch.nn.Parameter(torch.arange(32.0).reshape(4, 8))  # a new tensor
-    assert torch.equal(_fused.transposed_weight(lin), lin.weight.detach().T)
-    opt = torch.optim.SGD(lin.parameters(), lr=0.5)
-    lin(_cloud(22, 8)).feats.sum().backward()
-    opt.step()
-    assert torch.equal(_fused.transposed_weight(lin), lin.weight.detach().T)
-
-
 def test_core_dense_calls_reject_bad_arguments() -> None:
     x = np.ones((4, 3), np.float32)
     w = np.ones((3, 2), np.float32)

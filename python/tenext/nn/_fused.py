@@ -11,8 +11,6 @@ float32 rounding (tests compare both).
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 import torch
 from torch import nn
@@ -47,26 +45,9 @@ def norm_params(norm: nn.LayerNorm) -> tuple[torch.Tensor, torch.Tensor, float] 
     return gamma, beta, float(norm.eps)
 
 
-_TRANSPOSED: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, int, tuple[int, ...]], torch.Tensor]]
-_TRANSPOSED = weakref.WeakKeyDictionary()
-"""Per Linear: (the weight's storage address, version counter and shape) and its transpose."""
-
-
 def transposed_weight(lin: nn.Linear) -> torch.Tensor:
-    """``lin.weight.T`` as a contiguous ``(C_in, C_out)`` tensor (numpy's copy: torch's would run on its OpenMP pool).
-
-    Kept per Linear until the weight changes: an in-place update (an optimiser step,
-    ``load_state_dict``) bumps the tensor's version counter, and a new tensor has another address.
-    A forward of TE-NeXt makes 22 such copies (about 1 MB), about 0.5 ms of a 60 ms forward.
-    """
-    w = lin.weight
-    key = (w.data_ptr(), w._version, tuple(w.shape))
-    hit = _TRANSPOSED.get(lin)
-    if hit is not None and hit[0] == key:
-        return hit[1]
-    wt = torch.from_numpy(np.ascontiguousarray(w.detach().numpy().T))
-    _TRANSPOSED[lin] = (key, wt)
-    return wt
+    """``lin.weight.T`` as a contiguous ``(C_in, C_out)`` tensor (numpy's copy: torch's would run on its OpenMP pool)."""
+    return torch.from_numpy(np.ascontiguousarray(lin.weight.detach().numpy().T))
 
 
 def linear(feats: torch.Tensor, lin: nn.Linear, norm: nn.LayerNorm | None = None, act: str = "identity",
