@@ -229,7 +229,9 @@ impl Blocked {
         parallel::zeroed_chunks2(self.n_dst * cb, self.rows_per_block * cb, self.n_dst * then.c, self.rows_per_block * then.c, |b, block, next| {
             self.accumulate_block(isa, a, ca, w, cb, b, block);
             simd::norm_act_rows(isa, norm.act, None, cb, norm.gamma, norm.beta, norm.eps, None, block);
-            crate::dense::linear_rows(isa, block, cb, then.weight, then.c, then.bias, then.norm.as_ref(), next);
+            let src: Vec<u32> = (0..(block.len() / cb) as u32).collect();
+            let part = [crate::dense::LinearPart { x: block, c_in: cb, weight: then.weight }];
+            crate::dense::linear_block(isa, &part, &src, then.c, then.bias, then.norm.as_ref(), None, None, next);
         })
     }
 

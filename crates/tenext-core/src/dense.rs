@@ -144,55 +144,45 @@ pub fn linear_parts(parts: &[LinearPart<'_>], n_rows: usize, c_out: usize, bias:
         let r0 = b * BLOCK_ROWS;
         let rows = block.len() / c_res;
         let idx: Vec<u32> = (r0 as u32..(r0 + rows) as u32).collect();
-        let mut mid_buf = Vec::new();
-        let mid: &mut [f32] = if head.is_some() {
-            mid_buf.resize(rows * c_out, 0f32);
-            &mut mid_buf
-        } else {
-            &mut *block
-        };
-        if let Some(bias) = bias {
-            mid.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
-        }
-        // Without a bias the first part overwrites the rows and never reads the fresh buffer;
-        // later parts add onto the partial sums (stored and reloaded exactly).
-        for (j, p) in parts.iter().enumerate() {
-            simd::fma_rows(isa, bias.is_some() || j > 0, p.x, p.c_in, p.weight, c_out, &idx, &idx, r0, mid);
-        }
         let res = residual.map(|r| &r[r0 * c_out..(r0 + rows) * c_out]);
-        if let Some(nm) = norm {
-            simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, res, mid);
-        } else if let Some(r) = res {
-            mid.iter_mut().zip(r).for_each(|(o, &v)| *o += v);
-        }
-        if let Some(h) = head {
-            if let Some(hb) = h.bias {
-                block.chunks_exact_mut(h.c).for_each(|row| row.copy_from_slice(hb));
-            }
-            let local: Vec<u32> = (0..rows as u32).collect();
-            simd::fma_rows(isa, h.bias.is_some(), &mid_buf, c_out, h.weight, h.c, &local, &local, 0, block);
-        }
+        linear_block(isa, parts, &idx, c_out, bias, norm, res, head, block);
     });
     Ok(out)
 }
 
-/// `out = norm(x @ weight + bias)` for the rows of one block in cache: `x` has `c_in` values per
-/// row, `out` (zeroed) `c_out`. The same operations per row as [`linear`] with one part, so the
-/// same bits (each row's result depends only on that row).
+/// One block of [`linear_parts`]: row `i` of `block` (zeroed; `c_out` values per row, or the
+/// head's `c`) is `norm(sum_j parts[j].x[src[i]] @ parts[j].weight + bias) + residual[i]`, then
+/// through `head`. A row's result depends only on that row, so any block of rows gets the same
+/// bits (`ConvPlan::forward_norm_then` runs it on a convolution's block while it is in cache).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn linear_rows(isa: Isa, x: &[f32], c_in: usize, weight: &[f32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
-                          out: &mut [f32]) {
-    if c_out == 0 || c_in == 0 {
-        return;
-    }
-    let rows = out.len() / c_out;
+pub(crate) fn linear_block(isa: Isa, parts: &[LinearPart<'_>], src: &[u32], c_out: usize, bias: Option<&[f32]>, norm: Option<&RowNorm<'_>>,
+                           residual: Option<&[f32]>, head: Option<&Head<'_>>, block: &mut [f32]) {
+    let local: Vec<u32> = (0..src.len() as u32).collect();
+    let mut mid_buf = Vec::new();
+    let mid: &mut [f32] = if head.is_some() {
+        mid_buf.resize(src.len() * c_out, 0f32);
+        &mut mid_buf
+    } else {
+        &mut *block
+    };
     if let Some(bias) = bias {
-        out.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
+        mid.chunks_exact_mut(c_out).for_each(|row| row.copy_from_slice(bias));
     }
-    let local: Vec<u32> = (0..rows as u32).collect();
-    simd::fma_rows(isa, bias.is_some(), x, c_in, weight, c_out, &local, &local, 0, out);
+    // Without a bias the first part overwrites the rows and never reads the fresh buffer;
+    // later parts add onto the partial sums (stored and reloaded exactly).
+    for (j, p) in parts.iter().enumerate() {
+        simd::fma_rows(isa, bias.is_some() || j > 0, p.x, p.c_in, p.weight, c_out, src, &local, 0, mid);
+    }
     if let Some(nm) = norm {
-        simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, None, out);
+        simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, residual, mid);
+    } else if let Some(r) = residual {
+        mid.iter_mut().zip(r).for_each(|(o, &v)| *o += v);
+    }
+    if let Some(h) = head {
+        if let Some(hb) = h.bias {
+            block.chunks_exact_mut(h.c).for_each(|row| row.copy_from_slice(hb));
+        }
+        simd::fma_rows(isa, h.bias.is_some(), &mid_buf, c_out, h.weight, h.c, &local, &local, 0, block);
     }
 }
 

@@ -214,23 +214,14 @@ where
 /// A new vector of `n` zeros built chunk by chunk: the thread that runs `f(chunk_index, chunk)`
 /// zeroes that chunk first, so the zeros are written into its cache just before `f` fills them
 /// in, instead of by a pass over the whole output beforehand that leaves memory to be read back.
-/// (`unsafe` because the chunks are handed out before the vector's length covers them; the
-/// crate's `deny(unsafe_code)` is relaxed for this one function, see lib.rs.)
 #[allow(unsafe_code)]
 pub(crate) fn zeroed_chunks<F>(n: usize, chunk: usize, f: F) -> Vec<f32>
 where
     F: Fn(usize, &mut [f32]) + Sync + Send,
 {
-    use std::mem::MaybeUninit;
     let mut v: Vec<f32> = Vec::with_capacity(n);
-    for_each_chunk_mut(&mut v.spare_capacity_mut()[..n], chunk, |i, c: &mut [MaybeUninit<f32>]| {
-        c.fill(MaybeUninit::new(0.0));
-        // SAFETY: every element of `c` was initialised just above, and `MaybeUninit<f32>` has the
-        // layout of `f32`.
-        let c = unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) };
-        f(i, c);
-    });
-    // SAFETY: the chunks cover `0..n`, and each was initialised.
+    for_each_chunk_mut(&mut v.spare_capacity_mut()[..n], chunk, |i, c| f(i, zero_fill(c)));
+    // SAFETY: the chunks cover `0..n`, and `zero_fill` initialised each.
     unsafe { v.set_len(n) };
     v
 }
@@ -243,29 +234,26 @@ pub(crate) fn zeroed_chunks2<F>(n_a: usize, chunk_a: usize, n_b: usize, chunk_b:
 where
     F: Fn(usize, &mut [f32], &mut [f32]) + Sync + Send,
 {
-    use std::mem::MaybeUninit;
     let (chunk_a, chunk_b) = (chunk_a.max(1), chunk_b.max(1));
     assert_eq!(n_a.div_ceil(chunk_a), n_b.div_ceil(chunk_b), "both outputs need the same number of blocks");
     let (mut va, mut vb): (Vec<f32>, Vec<f32>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
-    type Pair<'a> = (&'a mut [MaybeUninit<f32>], &'a mut [MaybeUninit<f32>]);
-    let blocks: Vec<Pair<'_>> =
-        va.spare_capacity_mut()[..n_a].chunks_mut(chunk_a).zip(vb.spare_capacity_mut()[..n_b].chunks_mut(chunk_b)).collect();
-    for_each_owned(blocks, |i, (a, b)| {
-        a.fill(MaybeUninit::new(0.0));
-        b.fill(MaybeUninit::new(0.0));
-        // SAFETY: every element of `a` and `b` was initialised just above, and `MaybeUninit<f32>`
-        // has the layout of `f32`.
-        let (a, b) = unsafe {
-            (std::slice::from_raw_parts_mut(a.as_mut_ptr().cast::<f32>(), a.len()), std::slice::from_raw_parts_mut(b.as_mut_ptr().cast::<f32>(), b.len()))
-        };
-        f(i, a, b);
-    });
-    // SAFETY: the chunks cover `0..n_a` and `0..n_b`, and each was initialised.
+    let blocks: Vec<_> = va.spare_capacity_mut()[..n_a].chunks_mut(chunk_a).zip(vb.spare_capacity_mut()[..n_b].chunks_mut(chunk_b)).collect();
+    for_each_owned(blocks, |i, (a, b)| f(i, zero_fill(a), zero_fill(b)));
+    // SAFETY: the chunks cover `0..n_a` and `0..n_b`, and `zero_fill` initialised each.
     unsafe {
         va.set_len(n_a);
         vb.set_len(n_b);
     }
     (va, vb)
+}
+
+/// Zeroes a chunk of a vector's spare capacity and hands it out as initialised floats (the
+/// vectors of [`zeroed_chunks`] / [`zeroed_chunks2`] are `set_len` only after every chunk was).
+#[allow(unsafe_code)]
+fn zero_fill(c: &mut [std::mem::MaybeUninit<f32>]) -> &mut [f32] {
+    c.fill(std::mem::MaybeUninit::new(0.0));
+    // SAFETY: every element was initialised just above, and `MaybeUninit<f32>` has the layout of `f32`.
+    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) }
 }
 
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
