@@ -70,9 +70,8 @@ pub(crate) struct DenseLayout {
     min: [u64; 4],
     shift: [u32; 4],
     mask: [u64; 4],
-    /// `min` as coordinates, and `1 << shift` (multiplying beats a shift by a variable amount).
+    /// `min` as coordinates.
     coord_min: [i64; 4],
-    mul: [u64; 4],
     /// Bits of the dense key.
     pub bits: u32,
 }
@@ -89,16 +88,11 @@ impl DenseLayout {
         }
         let mask = std::array::from_fn(|f| if width[f] == 0 { 0 } else { u64::MAX >> (64 - width[f]) });
         let coord_min = std::array::from_fn(|f| r.min[f] as i64 - if f == 0 { 0 } else { 1 << (AXIS_BITS - 1) });
-        DenseLayout { min: r.min, shift, mask, coord_min, mul: shift.map(|s| 1u64 << s), bits }
+        DenseLayout { min: r.min, shift, mask, coord_min, bits }
     }
-    /// Dense key of a coordinate `[b, x, y, z]` inside the range (same as `dense(pack(c))`).
-    #[inline]
-    pub fn dense_of(&self, c: [i32; 4]) -> u64 {
-        let mut d = 0u64;
-        for f in 0..4 {
-            d = d.wrapping_add(((c[f] as i64 - self.coord_min[f]) as u64).wrapping_mul(self.mul[f]));
-        }
-        d
+    /// Smallest coordinate and bit shift of field `f` (0 = batch, 1..=3 = x, y, z).
+    pub fn field(&self, f: usize) -> (i64, u32) {
+        (self.coord_min[f], self.shift[f])
     }
     /// The coordinate `[b, x, y, z]` of a dense key.
     #[inline]
@@ -210,13 +204,16 @@ pub(crate) fn sort_words(
                 sum += h[b];
             }
         }
-        let (src, dst) = (&words, &scratch);
+        // slices, not `&Vec`s: the stores cannot move a slice's pointer and length, so they stay
+        // in registers instead of being reloaded from the vector after every store
+        let (src, dst): (&[AtomicU64], &[AtomicU64]) = (&words, &scratch);
         parallel::for_each_owned(starts, |t, mut off| {
             for w in &src[ranges[t].clone()] {
                 let w = w.load(Relaxed);
                 let b = WordPlan::bucket(w, digit);
-                dst[off[b] as usize].store(w, Relaxed);
-                off[b] += 1;
+                let o = off[b];
+                off[b] = o + 1;
+                dst[o as usize].store(w, Relaxed);
             }
         });
         std::mem::swap(&mut words, &mut scratch);
@@ -369,7 +366,8 @@ where
     let (mut ukeys, mut counts) = (vec![K::default(); m], vec![0u32; m]);
     let first: Vec<usize> = runs.counts.iter().scan(0, |s, &c| Some(std::mem::replace(s, *s + c))).collect();
     let pieces: Vec<_> = split_lengths(&mut ukeys, &runs.counts).into_iter().zip(split_lengths(&mut counts, &runs.counts)).collect();
-    let inv = &inverse;
+    // slices, not `&Vec`s, so that the stores leave their pointers in registers
+    let (inv, sorted): (&[AtomicU64], &[AtomicU64]) = (&inverse, sorted);
     parallel::for_each_owned(pieces, |t, (uk, cn)| {
         let r = runs.pieces[t].clone();
         if r.is_empty() {
@@ -377,20 +375,23 @@ where
         }
         let mut prev = plan.dense(sorted[r.start].load(Relaxed));
         let mut v = 0usize; // run index within the piece
+        let mut run_start = r.start;
         uk[0] = make(prev);
         let mut row = first[t] as u64;
-        for w in &sorted[r] {
+        for (j, w) in sorted[r.clone()].iter().enumerate() {
             let w = w.load(Relaxed);
             let d = plan.dense(w);
             if d != prev {
+                cn[v] = (r.start + j - run_start) as u32;
+                run_start = r.start + j;
                 v += 1;
                 row += 1;
                 uk[v] = make(d);
                 prev = d;
             }
-            cn[v] += 1;
             inv[plan.index(w)].store(row, Relaxed);
         }
+        cn[v] = (r.end - run_start) as u32;
     });
     // Same size and alignment: the collect reuses the allocation.
     (ukeys, counts, inverse.into_iter().map(|a| a.into_inner() as i64).collect())

@@ -8,6 +8,7 @@
 use crate::error::{Error, Result};
 use crate::key::{pack_unchecked, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 use crate::parallel;
+use crate::simd::{point_bounds, voxel_words, Isa, VoxelWords};
 use crate::sort::{new_hist, sort_ranges, sort_words, unique, unique_sorted, word_buffer, DenseLayout, FieldRange, WordPlan};
 use std::sync::atomic::Ordering::Relaxed;
 
@@ -15,17 +16,25 @@ use std::sync::atomic::Ordering::Relaxed;
 pub trait Scalar: Copy + Send + Sync {
     /// Exact widening to `f64`.
     fn to_f64(self) -> f64;
+    /// The points as `f32` when they are (the vectorised quantiser reads `f32` only).
+    fn as_f32(points: &[[Self; 3]]) -> Option<&[[f32; 3]]>;
 }
 impl Scalar for f32 {
     #[inline]
     fn to_f64(self) -> f64 {
         self as f64
     }
+    fn as_f32(points: &[[f32; 3]]) -> Option<&[[f32; 3]]> {
+        Some(points)
+    }
 }
 impl Scalar for f64 {
     #[inline]
     fn to_f64(self) -> f64 {
         self
+    }
+    fn as_f32(_: &[[f64; 3]]) -> Option<&[[f32; 3]]> {
+        None
     }
 }
 
@@ -140,10 +149,16 @@ fn fast_layout<T: Scalar>(points: &[[T; 3]], voxel_size: [f64; 3], batch: Option
     Some((layout, WordPlan::new(n, layout.bits)?))
 }
 
-/// Per-axis min and max, whether all values are finite, and the batch range. Twelve lanes (four
-/// points) of independent accumulators, so that the loop vectorises instead of waiting on one
-/// `min` chain per axis; a NaN or Inf turns the `v * 0` sums into NaN.
+/// Per-axis min and max, whether all values are finite, and the batch range. `f32` points go to
+/// the vectorised `simd::point_bounds`; otherwise twelve lanes (four points) of independent
+/// accumulators, so that the loop vectorises instead of waiting on one `min` chain per axis; a
+/// NaN or Inf turns the `v * 0` sums into NaN.
 fn axis_bounds<T: Scalar>(points: &[[T; 3]], batch: Option<&[i32]>) -> ([[f64; 3]; 2], bool, (i32, i32)) {
+    let b = batch.map_or((0, 0), |b| b.iter().fold((i32::MAX, i32::MIN), |(l, h), &b| (l.min(b), h.max(b))));
+    if let Some(p) = T::as_f32(points) {
+        let (r, finite) = point_bounds(Isa::detect(), p);
+        return (r.map(|e| e.map(f64::from)), finite, b);
+    }
     let (mut lo, mut hi, mut zero) = ([f64::INFINITY; 12], [f64::NEG_INFINITY; 12], [0.0f64; 12]);
     let mut lane = |j: usize, v: f64| {
         lo[j] = if v < lo[j] { v } else { lo[j] };
@@ -162,33 +177,54 @@ fn axis_bounds<T: Scalar>(points: &[[T; 3]], batch: Option<&[i32]>) -> ([[f64; 3
         out[0][j % 3] = out[0][j % 3].min(lo[j]);
         out[1][j % 3] = out[1][j % 3].max(hi[j]);
     }
-    let finite = zero.iter().all(|&z| z == 0.0);
-    let b = batch.map_or((0, 0), |b| b.iter().fold((i32::MAX, i32::MIN), |(l, h), &b| (l.min(b), h.max(b))));
-    (out, finite, b)
+    (out, zero.iter().all(|&z| z == 0.0), b)
 }
 
 /// Quantises straight into sort words (counting the first radix digit on the way), sorts them,
 /// and reads voxels, counts and inverse off the sorted words; the sort's spare buffer becomes
 /// the inverse. Three buffers of one word per point in all.
+///
+/// Words are made a block at a time in a small buffer (16 points per step on AVX-512 for `f32`
+/// input), then stored and counted; the count alternates between two histograms, as runs of
+/// points in one voxel (common in a scan's order) would otherwise chain every increment on the
+/// one before through memory.
 fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
+    const BLOCK: usize = 256;
     let n = points.len();
     let words = word_buffer(n);
     let ranges = sort_ranges(n);
     let digit = plan.digit(0);
+    let field = |f: usize| layout.field(f);
+    let q = VoxelWords { size: v, min: [1, 2, 3].map(|f| field(f).0), shl: [1, 2, 3].map(|f| field(f).1 + plan.idx_bits) };
+    let (batch_min, batch_shl) = (field(0).0, field(0).1 + plan.idx_bits);
+    let isa = Isa::detect();
     let hist = parallel::map_tasks(ranges.len(), |t| {
-        let mut h = new_hist();
+        let (mut h, mut h2) = (new_hist(), new_hist());
+        let mut buf = [0u64; BLOCK];
         let r = ranges[t].clone();
-        let mut quantize = |i: usize, p: &[T; 3], b: i32, w: &std::sync::atomic::AtomicU64| {
-            let c = [p[0].to_f64() / v[0], p[1].to_f64() / v[1], p[2].to_f64() / v[2]].map(floor_in_range);
-            let word = plan.word(layout.dense_of([b, c[0], c[1], c[2]]), i);
-            w.store(word, Relaxed);
-            h[WordPlan::bucket(word, digit)] += 1;
-        };
-        let (pts, ws) = (&points[r.clone()], &words[r.clone()]);
-        match batch {
-            Some(b) => pts.iter().zip(&b[r.clone()]).zip(ws).enumerate().for_each(|(j, ((p, &b), w))| quantize(r.start + j, p, b, w)),
-            None => pts.iter().zip(ws).enumerate().for_each(|(j, (p, w))| quantize(r.start + j, p, 0, w)),
+        let mut s = r.start;
+        while s < r.end {
+            let e = (s + BLOCK).min(r.end);
+            let out = &mut buf[..e - s];
+            match T::as_f32(&points[s..e]) {
+                Some(p) => voxel_words(isa, p, &q, s as u64, out),
+                None => out.iter_mut().zip(&points[s..e]).enumerate().for_each(|(j, (o, p))| *o = q.word(p.map(T::to_f64), (s + j) as u64)),
+            }
+            if let Some(b) = batch {
+                out.iter_mut().zip(&b[s..e]).for_each(|(o, &b)| *o += ((b as i64 - batch_min) as u64) << batch_shl);
+            }
+            let pairs = out.chunks_exact(2);
+            if let [w] = pairs.remainder() {
+                h[WordPlan::bucket(*w, digit)] += 1;
+            }
+            for w in pairs {
+                h[WordPlan::bucket(w[0], digit)] += 1;
+                h2[WordPlan::bucket(w[1], digit)] += 1;
+            }
+            words[s..e].iter().zip(out.iter()).for_each(|(a, &w)| a.store(w, Relaxed));
+            s = e;
         }
+        h.iter_mut().zip(h2.iter()).for_each(|(a, b)| *a += b);
         h
     });
     let (sorted, spare) = sort_words(words, word_buffer(n), plan, &ranges, Some(hist));
@@ -307,7 +343,7 @@ fn quantize_range<T: Scalar>(
 /// `floor(v)` for `v` already known to lie in `[COORD_MIN, COORD_MAX + 1)`: truncation plus a
 /// correction, exact there, and without the libm call `f64::floor` compiles to on baseline x86-64.
 #[inline]
-fn floor_in_range(v: f64) -> i32 {
+pub(crate) fn floor_in_range(v: f64) -> i32 {
     let t = v as i32;
     t - ((t as f64) > v) as i32
 }

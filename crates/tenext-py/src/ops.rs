@@ -21,16 +21,29 @@ pub fn voxelize<'py>(
     let params = VoxelizeParams { drop_non_finite };
     let batch_arr = batch.map(|b| extract_1d::<i32>(b, "batch", "int32 (N,)")).transpose()?;
     let batch_slice = batch_arr.as_ref().map(|b| slice(b, "batch")).transpose()?;
+    // Without batch ids the caller gets `[x, y, z]` rows: dropping the batch column here, with
+    // the GIL released, is one pass, where slicing the numpy array is a strided copy after it.
+    let xyz = batch_slice.is_none();
+    let run = |v: tenext_core::Result<tenext_core::Voxels>| {
+        v.map(|v| {
+            let xyz_rows = xyz.then(|| v.coords.iter().map(|c| [c[1], c[2], c[3]]).collect::<Vec<[i32; 3]>>());
+            (v, xyz_rows)
+        })
+    };
     let out = if let Ok(p32) = points.extract::<numpy::PyReadonlyArray2<'py, f32>>() {
         let pts = rows::<f32, 3>(&p32, "points", "float32")?;
-        py.detach(|| tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params))
+        py.detach(|| run(tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params)))
     } else {
         let p64 = extract_2d::<f64>(points, "points", "float32 or float64 (N, 3)")?;
         let pts = rows::<f64, 3>(&p64, "points", "float64")?;
-        py.detach(|| tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params))
+        py.detach(|| run(tenext_core::voxelize_with_params(pts, voxel_size, batch_slice, params)))
     };
-    let v = core(out)?;
-    Ok((rows_to_numpy(py, v.coords)?, vec_to_numpy(py, v.inverse), vec_to_numpy(py, v.counts), v.dropped))
+    let (v, xyz_rows) = core(out)?;
+    let coords = match xyz_rows {
+        Some(r) => rows_to_numpy(py, r)?,
+        None => rows_to_numpy(py, v.coords)?,
+    };
+    Ok((coords, vec_to_numpy(py, v.inverse), vec_to_numpy(py, v.counts), v.dropped))
 }
 
 type MapOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i64>>);

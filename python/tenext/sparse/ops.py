@@ -92,11 +92,10 @@ def voxelize_with_counts(
         if b.size and (b.min() < 0 or b.max() > _core.BATCH_MAX):
             raise OverflowError(f"batch ids must be in [0, {_core.BATCH_MAX}]")
         b = np.ascontiguousarray(b, dtype=np.int32)
+    # the core returns [x, y, z] rows without batch ids, [b, x, y, z] with them
     coords, inverse, counts, dropped = _core.voxelize(
         arr, _voxel_size3(voxel_size), batch=b, drop_non_finite=drop_non_finite
     )
-    if b is None:
-        coords = np.ascontiguousarray(coords[:, 1:])
     return coords, inverse, counts, dropped
 
 

@@ -155,6 +155,98 @@ pub(crate) fn norm_act_rows(isa: Isa, act: Activation, inp: Option<&[f32]>, c: u
     run!(kernels::norm_act_rows)
 }
 
+/// How the voxelizer's fast path turns a point into its radix-sort word (voxelize.rs): the word is
+/// the point's index plus, per axis, `floor(p / size) - min` shifted to its bit field. Every
+/// point is known to be finite and in range before this runs, so no lane needs a check.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct VoxelWords {
+    /// Voxel edge per axis.
+    pub size: [f64; 3],
+    /// Smallest voxel coordinate per axis over the points.
+    pub min: [i64; 3],
+    /// Left shift of each axis' field in the word (index bits plus the field's dense-key shift).
+    pub shl: [u32; 3],
+}
+
+impl VoxelWords {
+    /// The word of one point (already widened to `f64`) with element index `index`: the scalar
+    /// twin of the vector kernels, and the path for `f64` input.
+    #[inline(always)]
+    pub fn word(&self, p: [f64; 3], index: u64) -> u64 {
+        let mut w = index;
+        for (((&p, &size), &min), &shl) in p.iter().zip(&self.size).zip(&self.min).zip(&self.shl) {
+            let c = crate::voxelize::floor_in_range(p / size) as i64;
+            w = w.wrapping_add(((c - min) as u64) << shl);
+        }
+        w
+    }
+}
+
+/// `out[j] = q.word(points[j], first + j)` for every point (`out.len() == points.len()`), 16
+/// points per step on AVX-512 (bitwise the same words: one correctly rounded division and an
+/// exact floor per coordinate either way).
+pub(crate) fn voxel_words(isa: Isa, points: &[[f32; 3]], q: &VoxelWords, first: u64, out: &mut [u64]) {
+    assert_eq!(points.len(), out.len(), "one word per point");
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512f && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::voxel_words_avx512(points, q, first, out) };
+    }
+    let _ = isa;
+    voxel_words_portable(points, q, first, out)
+}
+
+/// Per-axis minimum and maximum of `f32` points (`[[+inf; 3], [-inf; 3]]` for none), and whether
+/// every coordinate is finite. Exact: widening to `f64` afterwards gives the `f64` extremes.
+pub(crate) fn point_bounds(isa: Isa, points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512f && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::point_bounds_avx512(points) };
+    }
+    let _ = isa;
+    point_bounds_portable(points)
+}
+
+/// The portable body of [`point_bounds`]: 48 independent lanes (16 points), so that the loop
+/// vectorises instead of waiting on one `min` chain per axis; a NaN or Inf turns the `v * 0`
+/// sums into NaN.
+#[inline(always)]
+fn point_bounds_portable(points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+    const L: usize = 48;
+    let (mut lo, mut hi, mut zero) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L], [0f32; L]);
+    let flat = points.as_flattened();
+    let chunks = flat.chunks_exact(L);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for j in 0..L {
+            let v = c[j];
+            lo[j] = if v < lo[j] { v } else { lo[j] };
+            hi[j] = if v > hi[j] { v } else { hi[j] };
+            zero[j] += v * 0.0;
+        }
+    }
+    for (j, &v) in rest.iter().enumerate() {
+        lo[j] = if v < lo[j] { v } else { lo[j] };
+        hi[j] = if v > hi[j] { v } else { hi[j] };
+        zero[j] += v * 0.0;
+    }
+    let mut out = [[f32::INFINITY; 3], [f32::NEG_INFINITY; 3]];
+    for j in 0..L {
+        out[0][j % 3] = out[0][j % 3].min(lo[j]);
+        out[1][j % 3] = out[1][j % 3].max(hi[j]);
+    }
+    (out, zero.iter().all(|&z| z == 0.0))
+}
+
+/// The scalar twin of [`voxel_words`].
+#[inline(always)]
+fn voxel_words_portable(points: &[[f32; 3]], q: &VoxelWords, first: u64, out: &mut [u64]) {
+    for (j, (p, o)) in points.iter().zip(out).enumerate() {
+        *o = q.word(p.map(f64::from), first + j as u64);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -232,6 +324,64 @@ mod tests {
             1.0 - (-a * a).exp() / (std::f64::consts::PI.sqrt() * (a + f))
         };
         v.copysign(x)
+    }
+
+    #[test]
+    fn point_bounds_twins_agree_with_a_plain_fold() {
+        let mut rng = Lcg::new(9);
+        for n in [0usize, 1, 15, 16, 17, 100, 1001] {
+            let mut pts: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(-50.0, 50.0), rng.uniform(-5.0, 5.0), rng.uniform(-2.0, 1.0)]).collect();
+            for bad in [None, Some(f32::NAN), Some(f32::INFINITY), Some(f32::NEG_INFINITY)] {
+                if let (Some(b), true) = (bad, n > 0) {
+                    pts[n / 2][n % 3] = b;
+                }
+                let finite = pts.iter().flatten().all(|v| v.is_finite());
+                let mut expect = [[f32::INFINITY; 3], [f32::NEG_INFINITY; 3]];
+                for p in &pts {
+                    for a in 0..3 {
+                        expect[0][a] = expect[0][a].min(p[a]);
+                        expect[1][a] = expect[1][a].max(p[a]);
+                    }
+                }
+                for isa in all_isas() {
+                    let (got, fin) = point_bounds(isa, &pts);
+                    assert_eq!(fin, finite, "{isa:?} n {n} {bad:?}");
+                    if finite {
+                        assert_eq!(got, expect, "{isa:?} n {n}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn voxel_word_twins_agree_bitwise() {
+        let mut rng = Lcg::new(5);
+        // 16-point groups and a remainder; voxel faces hit exactly, -0.0, negative coordinates
+        for n in [0usize, 1, 15, 16, 17, 47, 300] {
+            let mut pts: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(-40.0, 40.0), rng.uniform(-40.0, 40.0), rng.uniform(-3.0, 2.0)]).collect();
+            if n > 2 {
+                pts[0] = [-0.0, 0.0, -0.05];
+                pts[1] = [0.05, -0.1, 0.15];
+                pts[2] = [-40.0, 40.0, 1.95];
+            }
+            for size in [[0.05, 0.05, 0.05], [0.2, 0.1, 0.3]] {
+                let min = std::array::from_fn(|a| pts.iter().map(|p| crate::voxelize::floor_in_range(p[a] as f64 / size[a]) as i64).min().unwrap_or(0));
+                let q = VoxelWords { size, min, shl: [37, 25, 17] };
+                let first = 1000u64;
+                let mut expect = vec![0u64; n];
+                voxel_words_portable(&pts, &q, first, &mut expect);
+                for (j, p) in pts.iter().enumerate() {
+                    let c: [i64; 3] = std::array::from_fn(|a| (p[a] as f64 / size[a]).floor() as i64 - min[a]);
+                    assert_eq!(expect[j], first + j as u64 + ((c[0] as u64) << 37) + ((c[1] as u64) << 25) + ((c[2] as u64) << 17), "point {p:?}");
+                }
+                for isa in all_isas() {
+                    let mut got = vec![0u64; n];
+                    voxel_words(isa, &pts, &q, first, &mut got);
+                    assert_eq!(got, expect, "{isa:?} n {n} size {size:?}");
+                }
+            }
+        }
     }
 
     #[test]

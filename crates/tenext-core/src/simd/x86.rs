@@ -167,3 +167,72 @@ pub(super) unsafe fn norm_act_rows_avx2<const ACT: u8>(inp: Option<&[f32]>, c: u
                                                       residual: Option<&[f32]>, out: &mut [f32]) {
     kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out)
 }
+
+/// `super::voxel_words` 16 points at a time: the 48 floats of 16 points are split into x, y and
+/// z registers by two two-source permutes each, widened to f64 in halves of 8, divided
+/// (correctly rounded, as the scalar division), floored exactly, converted (in range: below
+/// 2^17 in magnitude, so through i32) and shifted into place. Bitwise the scalar twin's words.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f,avx2,fma")]
+pub(super) unsafe fn voxel_words_avx512(points: &[[f32; 3]], q: &super::VoxelWords, first: u64, out: &mut [u64]) {
+    use std::arch::x86_64::*;
+    let n = points.len();
+    assert_eq!(out.len(), n, "one word per point");
+    let groups = n / 16;
+    // lane i of axis a is float 3i + a of the group's 48: floats below 32 from the first two
+    // registers, the rest from the third
+    let pick = |a: usize| -> ([i32; 16], [i32; 16]) {
+        let (mut ab, mut tc) = ([0i32; 16], [0i32; 16]);
+        for i in 0..16 {
+            let f = (3 * i + a) as i32;
+            (ab[i], tc[i]) = if f < 32 { (f, i as i32) } else { (0, 16 + f - 32) };
+        }
+        (ab, tc)
+    };
+    // SAFETY: every load reads floats of group g < n / 16 (48 g .. 48 g + 48 <= 3 n), every store
+    // writes words 16 g .. 16 g + 16 <= n; the remaining points take the portable path.
+    unsafe {
+        let mut idx = [[_mm512_setzero_si512(); 2]; 3];
+        for (a, slot) in idx.iter_mut().enumerate() {
+            let (ab, tc) = pick(a);
+            *slot = [_mm512_loadu_si512(ab.as_ptr().cast()), _mm512_loadu_si512(tc.as_ptr().cast())];
+        }
+        let size = q.size.map(|s| _mm512_set1_pd(s));
+        let min = q.min.map(|m| _mm512_set1_epi64(m));
+        let shl = q.shl.map(|s| _mm_set_epi64x(0, s as i64));
+        let lanes = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+        let flat = points.as_ptr().cast::<f32>();
+        for g in 0..groups {
+            let p = flat.add(48 * g);
+            let (r0, r1, r2) = (_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16)), _mm512_loadu_ps(p.add(32)));
+            let start = _mm512_add_epi64(lanes, _mm512_set1_epi64((first + 16 * g as u64) as i64));
+            let mut w = [start, _mm512_add_epi64(start, _mm512_set1_epi64(8))];
+            for a in 0..3 {
+                let v = _mm512_permutex2var_ps(_mm512_permutex2var_ps(r0, idx[a][0], r1), idx[a][1], r2);
+                let halves = [_mm512_castps512_ps256(v), _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v)))];
+                for (h, wh) in halves.into_iter().zip(w.iter_mut()) {
+                    // 0x09: round toward -inf, exceptions suppressed
+                    let f = _mm512_roundscale_pd::<0x09>(_mm512_div_pd(_mm512_cvtps_pd(h), size[a]));
+                    let c = _mm512_sub_epi64(_mm512_cvtepi32_epi64(_mm512_cvttpd_epi32(f)), min[a]);
+                    *wh = _mm512_add_epi64(*wh, _mm512_sll_epi64(c, shl[a]));
+                }
+            }
+            let o = out.as_mut_ptr().add(16 * g);
+            _mm512_storeu_si512(o.cast(), w[0]);
+            _mm512_storeu_si512(o.add(8).cast(), w[1]);
+        }
+    }
+    let done = 16 * groups;
+    super::voxel_words_portable(&points[done..], q, first + done as u64, &mut out[done..]);
+}
+
+/// `super::point_bounds` compiled for AVX-512.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f,avx2,fma")]
+pub(super) unsafe fn point_bounds_avx512(points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+    super::point_bounds_portable(points)
+}
