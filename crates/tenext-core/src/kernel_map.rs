@@ -18,7 +18,7 @@
 use crate::error::{Error, Result};
 use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
 use crate::parallel;
-use crate::sort::{argsort, split_lengths};
+use crate::sort::argsort;
 
 /// Largest supported kernel size (31³ = 29,791 offsets).
 pub const MAX_KERNEL_SIZE: u32 = 31;
@@ -468,11 +468,8 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     let mut bounds: Vec<usize> = (0..n_tasks).map(|t| offset_ptr.partition_point(|&p| (p as usize) < t * total / n_tasks)).collect();
     bounds.push(n_offsets);
     bounds.dedup();
-    let mut in_idx = vec![0i32; total];
-    let mut out_idx = vec![0i32; total];
     let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
-    let pieces: Vec<_> = split_lengths(&mut in_idx, &lens).into_iter().zip(split_lengths(&mut out_idx, &lens)).collect();
-    parallel::for_each_owned(pieces, |t, (ins, outs)| {
+    let task = |t: usize, ins: &mut [i32], outs: &mut [i32]| {
         let mut ranks = RowRanks::default();
         let mut at = 0;
         for k in bounds[t]..bounds[t + 1] {
@@ -499,7 +496,10 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
                 ),
             }
         }
-    });
+    };
+    // each task zeroes its own pieces just before writing them, instead of one pass over both
+    // outputs first (up to 2 x 4.8 MB for a 7^3 map at 0.2 m)
+    let (in_idx, out_idx) = parallel::zeroed_pieces2(&lens, task);
     Ok((in_idx, out_idx, offset_ptr))
 }
 

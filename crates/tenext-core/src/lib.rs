@@ -42,9 +42,10 @@ mod rrt;
 mod screen;
 // The exceptions to `deny(unsafe_code)`: calling `#[target_feature]` functions (AVX2 / AVX-512
 // kernels) is `unsafe`, made sound by runtime feature detection there (see simd/mod.rs); and
-// `parallel::zeroed_chunks` / `zeroed_chunks2` (one shared helper, `zero_fill`) hand each thread
-// its chunk of a new output to zero itself, which saved a separate zeroing pass over every conv
-// and linear output (about 2 ms of a 63 ms forward).
+// `parallel::zeroed_chunks` / `zeroed_chunks2` / `zeroed_pieces2` (one shared helper,
+// `zero_fill`) hand each thread its chunk of a new output to zero itself, which saved a separate
+// zeroing pass over every conv and linear output (about 2 ms of a 63 ms forward) and over a
+// kernel map's index arrays.
 #[allow(unsafe_code)]
 mod simd;
 mod sort;

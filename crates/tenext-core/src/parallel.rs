@@ -250,11 +250,33 @@ where
 /// Zeroes a chunk of a vector's spare capacity and hands it out as initialised floats (the
 /// vectors of [`zeroed_chunks`] / [`zeroed_chunks2`] are `set_len` only after every chunk was).
 #[allow(unsafe_code)]
-fn zero_fill(c: &mut [std::mem::MaybeUninit<f32>]) -> &mut [f32] {
-    c.fill(std::mem::MaybeUninit::new(0.0));
-    // SAFETY: every element was initialised just above, and `MaybeUninit<f32>` has the layout of `f32`.
-    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) }
+fn zero_fill<T: Copy + Default>(c: &mut [std::mem::MaybeUninit<T>]) -> &mut [T] {
+    c.fill(std::mem::MaybeUninit::new(T::default()));
+    // SAFETY: every element was initialised just above, and `MaybeUninit<T>` has the layout of `T`.
+    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<T>(), c.len()) }
 }
+
+/// Two new vectors of `lens.iter().sum()` zeros (`T::default()`), each split into consecutive
+/// pieces of `lens`; the thread that runs `f(i, a_i, b_i)` zeroes piece `i` of both just before
+/// filling them (as [`zeroed_chunks`], for outputs whose tasks have uneven sizes).
+#[allow(unsafe_code)]
+pub(crate) fn zeroed_pieces2<T, F>(lens: &[usize], f: F) -> (Vec<T>, Vec<T>)
+where
+    T: Copy + Default + Send,
+    F: Fn(usize, &mut [T], &mut [T]) + Sync + Send,
+{
+    let n: usize = lens.iter().sum();
+    let (mut va, mut vb): (Vec<T>, Vec<T>) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let pieces: Vec<_> = crate::sort::split_lengths(&mut va.spare_capacity_mut()[..n], lens).into_iter().zip(crate::sort::split_lengths(&mut vb.spare_capacity_mut()[..n], lens)).collect();
+    for_each_owned(pieces, |i, (a, b)| f(i, zero_fill(a), zero_fill(b)));
+    // SAFETY: the pieces cover `0..n` of both, and `zero_fill` initialised each.
+    unsafe {
+        va.set_len(n);
+        vb.set_len(n);
+    }
+    (va, vb)
+}
+
 
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
 ///
@@ -335,6 +357,27 @@ mod tests {
                 });
                 assert_eq!(v.len(), n);
                 assert!(v.iter().enumerate().all(|(j, &x)| x == if (j / chunk) % 2 == 0 { j as f32 } else { 0.0 }));
+            }
+        }
+        set_num_threads(2);
+    }
+
+    #[test]
+    fn zeroed_pieces_hand_out_zeros_of_the_given_lengths() {
+        for t in [1, 2, 3] {
+            set_num_threads(t);
+            for lens in [vec![], vec![0, 0], vec![3], vec![5, 0, 7, 1], vec![1 << 18, 3, 1 << 17]] {
+                let (a, b): (Vec<i32>, Vec<i32>) = zeroed_pieces2(&lens, |i, x, y| {
+                    assert_eq!((x.len(), y.len()), (lens[i], lens[i]), "piece {i}");
+                    assert!(x.iter().chain(y.iter()).all(|&v| v == 0), "piece {i} not zeroed");
+                    if i % 2 == 1 {
+                        x.fill(i as i32);
+                        y.fill(-(i as i32));
+                    }
+                });
+                let expect: Vec<i32> = lens.iter().enumerate().flat_map(|(i, &l)| std::iter::repeat_n(if i % 2 == 1 { i as i32 } else { 0 }, l)).collect();
+                assert_eq!(a, expect);
+                assert_eq!(b, expect.iter().map(|v| -v).collect::<Vec<_>>());
             }
         }
         set_num_threads(2);
