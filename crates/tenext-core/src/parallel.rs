@@ -247,8 +247,9 @@ where
     (va, vb)
 }
 
-/// Zeroes a chunk of a vector's spare capacity and hands it out as initialised floats (the
-/// vectors of [`zeroed_chunks`] / [`zeroed_chunks2`] are `set_len` only after every chunk was).
+/// Zeroes (`T::default()`) a chunk of a vector's spare capacity and hands it out initialised (the
+/// vectors of [`zeroed_chunks`] / [`zeroed_chunks2`] / [`zeroed_pieces2`] are `set_len` only
+/// after every chunk was).
 #[allow(unsafe_code)]
 fn zero_fill<T: Copy + Default>(c: &mut [std::mem::MaybeUninit<T>]) -> &mut [T] {
     c.fill(std::mem::MaybeUninit::new(T::default()));
@@ -276,7 +277,6 @@ where
     }
     (va, vb)
 }
-
 
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
 ///
