@@ -499,7 +499,7 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     };
     // each task zeroes its own pieces just before writing them, instead of one pass over both
     // outputs first (up to 2 x 4.8 MB for a 7^3 map at 0.2 m)
-    let (in_idx, out_idx) = parallel::zeroed_pieces2(&lens, task);
+    let (in_idx, out_idx) = parallel::zeroed_pieces2(&lens, &lens, task);
     Ok((in_idx, out_idx, offset_ptr))
 }
 

@@ -229,22 +229,14 @@ where
 /// Two new vectors built block by block as [`zeroed_chunks`] builds one: block `b` is chunk `b` of
 /// each (`chunk_a` and `chunk_b` values), zeroed by the thread that then runs `f(block, chunk_a, chunk_b)`.
 /// `n_a / chunk_a` and `n_b / chunk_b` must give the same number of blocks.
-#[allow(unsafe_code)]
 pub(crate) fn zeroed_chunks2<F>(n_a: usize, chunk_a: usize, n_b: usize, chunk_b: usize, f: F) -> (Vec<f32>, Vec<f32>)
 where
     F: Fn(usize, &mut [f32], &mut [f32]) + Sync + Send,
 {
     let (chunk_a, chunk_b) = (chunk_a.max(1), chunk_b.max(1));
     assert_eq!(n_a.div_ceil(chunk_a), n_b.div_ceil(chunk_b), "both outputs need the same number of blocks");
-    let (mut va, mut vb): (Vec<f32>, Vec<f32>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
-    let blocks: Vec<_> = va.spare_capacity_mut()[..n_a].chunks_mut(chunk_a).zip(vb.spare_capacity_mut()[..n_b].chunks_mut(chunk_b)).collect();
-    for_each_owned(blocks, |i, (a, b)| f(i, zero_fill(a), zero_fill(b)));
-    // SAFETY: the chunks cover `0..n_a` and `0..n_b`, and `zero_fill` initialised each.
-    unsafe {
-        va.set_len(n_a);
-        vb.set_len(n_b);
-    }
-    (va, vb)
+    let lens = |n: usize, chunk: usize| -> Vec<usize> { (0..n.div_ceil(chunk)).map(|i| chunk.min(n - i * chunk)).collect() };
+    zeroed_pieces2(&lens(n_a, chunk_a), &lens(n_b, chunk_b), f)
 }
 
 /// Zeroes (`T::default()`) a chunk of a vector's spare capacity and hands it out initialised (the
@@ -257,23 +249,27 @@ fn zero_fill<T: Copy + Default>(c: &mut [std::mem::MaybeUninit<T>]) -> &mut [T] 
     unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<T>(), c.len()) }
 }
 
-/// Two new vectors of `lens.iter().sum()` zeros (`T::default()`), each split into consecutive
-/// pieces of `lens`; the thread that runs `f(i, a_i, b_i)` zeroes piece `i` of both just before
-/// filling them (as [`zeroed_chunks`], for outputs whose tasks have uneven sizes).
+/// Two new vectors of zeros (`T::default()`), split into consecutive pieces of `lens_a` and
+/// `lens_b` (as many of each); the thread that runs `f(i, a_i, b_i)` zeroes piece `i` of both just
+/// before filling them (as [`zeroed_chunks`], for pieces of any sizes).
 #[allow(unsafe_code)]
-pub(crate) fn zeroed_pieces2<T, F>(lens: &[usize], f: F) -> (Vec<T>, Vec<T>)
+pub(crate) fn zeroed_pieces2<T, F>(lens_a: &[usize], lens_b: &[usize], f: F) -> (Vec<T>, Vec<T>)
 where
     T: Copy + Default + Send,
     F: Fn(usize, &mut [T], &mut [T]) + Sync + Send,
 {
-    let n: usize = lens.iter().sum();
-    let (mut va, mut vb): (Vec<T>, Vec<T>) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    let pieces: Vec<_> = crate::sort::split_lengths(&mut va.spare_capacity_mut()[..n], lens).into_iter().zip(crate::sort::split_lengths(&mut vb.spare_capacity_mut()[..n], lens)).collect();
+    assert_eq!(lens_a.len(), lens_b.len(), "both outputs need the same number of pieces");
+    let (n_a, n_b): (usize, usize) = (lens_a.iter().sum(), lens_b.iter().sum());
+    let (mut va, mut vb): (Vec<T>, Vec<T>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
+    let pieces: Vec<_> = crate::sort::split_lengths(&mut va.spare_capacity_mut()[..n_a], lens_a)
+        .into_iter()
+        .zip(crate::sort::split_lengths(&mut vb.spare_capacity_mut()[..n_b], lens_b))
+        .collect();
     for_each_owned(pieces, |i, (a, b)| f(i, zero_fill(a), zero_fill(b)));
-    // SAFETY: the pieces cover `0..n` of both, and `zero_fill` initialised each.
+    // SAFETY: the pieces cover `0..n_a` and `0..n_b`, and `zero_fill` initialised each.
     unsafe {
-        va.set_len(n);
-        vb.set_len(n);
+        va.set_len(n_a);
+        vb.set_len(n_b);
     }
     (va, vb)
 }
@@ -367,7 +363,7 @@ mod tests {
         for t in [1, 2, 3] {
             set_num_threads(t);
             for lens in [vec![], vec![0, 0], vec![3], vec![5, 0, 7, 1], vec![1 << 18, 3, 1 << 17]] {
-                let (a, b): (Vec<i32>, Vec<i32>) = zeroed_pieces2(&lens, |i, x, y| {
+                let (a, b): (Vec<i32>, Vec<i32>) = zeroed_pieces2(&lens, &lens, |i, x, y| {
                     assert_eq!((x.len(), y.len()), (lens[i], lens[i]), "piece {i}");
                     assert!(x.iter().chain(y.iter()).all(|&v| v == 0), "piece {i} not zeroed");
                     if i % 2 == 1 {

@@ -18,6 +18,8 @@ pub trait Scalar: Copy + Send + Sync {
     fn to_f64(self) -> f64;
     /// The points as `f32` when they are (the vectorised quantiser reads `f32` only).
     fn as_f32(points: &[[Self; 3]]) -> Option<&[[f32; 3]]>;
+    /// Per-axis `[min, max]` widened to `f64`, and whether every coordinate is finite.
+    fn bounds(points: &[[Self; 3]]) -> ([[f64; 3]; 2], bool);
 }
 impl Scalar for f32 {
     #[inline]
@@ -27,6 +29,10 @@ impl Scalar for f32 {
     fn as_f32(points: &[[f32; 3]]) -> Option<&[[f32; 3]]> {
         Some(points)
     }
+    fn bounds(points: &[[f32; 3]]) -> ([[f64; 3]; 2], bool) {
+        let (r, finite) = point_bounds(Isa::detect(), points);
+        (r.map(|e| e.map(f64::from)), finite)
+    }
 }
 impl Scalar for f64 {
     #[inline]
@@ -35,6 +41,9 @@ impl Scalar for f64 {
     }
     fn as_f32(_: &[[f64; 3]]) -> Option<&[[f32; 3]]> {
         None
+    }
+    fn bounds(points: &[[f64; 3]]) -> ([[f64; 3]; 2], bool) {
+        point_bounds(Isa::detect(), points)
     }
 }
 
@@ -149,35 +158,11 @@ fn fast_layout<T: Scalar>(points: &[[T; 3]], voxel_size: [f64; 3], batch: Option
     Some((layout, WordPlan::new(n, layout.bits)?))
 }
 
-/// Per-axis min and max, whether all values are finite, and the batch range. `f32` points go to
-/// the vectorised `simd::point_bounds`; otherwise twelve lanes (four points) of independent
-/// accumulators, so that the loop vectorises instead of waiting on one `min` chain per axis; a
-/// NaN or Inf turns the `v * 0` sums into NaN.
+/// Per-axis min and max, whether all values are finite, and the batch range.
 fn axis_bounds<T: Scalar>(points: &[[T; 3]], batch: Option<&[i32]>) -> ([[f64; 3]; 2], bool, (i32, i32)) {
     let b = batch.map_or((0, 0), |b| b.iter().fold((i32::MAX, i32::MIN), |(l, h), &b| (l.min(b), h.max(b))));
-    if let Some(p) = T::as_f32(points) {
-        let (r, finite) = point_bounds(Isa::detect(), p);
-        return (r.map(|e| e.map(f64::from)), finite, b);
-    }
-    let (mut lo, mut hi, mut zero) = ([f64::INFINITY; 12], [f64::NEG_INFINITY; 12], [0.0f64; 12]);
-    let mut lane = |j: usize, v: f64| {
-        lo[j] = if v < lo[j] { v } else { lo[j] };
-        hi[j] = if v > hi[j] { v } else { hi[j] };
-        zero[j] += v * 0.0;
-    };
-    let quads = points.chunks_exact(4);
-    for p in quads.remainder() {
-        (0..3).for_each(|a| lane(a, p[a].to_f64()));
-    }
-    for q in quads {
-        (0..12).for_each(|j| lane(j, q[j / 3][j % 3].to_f64()));
-    }
-    let mut out = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
-    for j in 0..12 {
-        out[0][j % 3] = out[0][j % 3].min(lo[j]);
-        out[1][j % 3] = out[1][j % 3].max(hi[j]);
-    }
-    (out, zero.iter().all(|&z| z == 0.0), b)
+    let (r, finite) = T::bounds(points);
+    (r, finite, b)
 }
 
 /// Quantises straight into sort words (counting the first radix digit on the way), sorts them,

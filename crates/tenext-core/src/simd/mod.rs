@@ -196,9 +196,15 @@ pub(crate) fn voxel_words(isa: Isa, points: &[[f32; 3]], q: &VoxelWords, first: 
     voxel_words_portable(points, q, first, out)
 }
 
-/// Per-axis minimum and maximum of `f32` points (`[[+inf; 3], [-inf; 3]]` for none), and whether
-/// every coordinate is finite. Exact: widening to `f64` afterwards gives the `f64` extremes.
-pub(crate) fn point_bounds(isa: Isa, points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+/// A coordinate type [`point_bounds`] reads.
+pub(crate) trait Coord: Copy + PartialOrd + std::ops::Mul<Output = Self> + std::ops::AddAssign + From<f32> {}
+impl Coord for f32 {}
+impl Coord for f64 {}
+
+/// Per-axis minimum and maximum of points (`[[+inf; 3], [-inf; 3]]` for none), and whether every
+/// coordinate is finite. Exact (comparisons only), so `f32` extremes widened to `f64` are the
+/// `f64` extremes.
+pub(crate) fn point_bounds<T: Coord>(isa: Isa, points: &[[T; 3]]) -> ([[T; 3]; 2], bool) {
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512f && isa.is_supported() {
         // SAFETY: `is_supported` checked the CPU features the function is compiled for.
@@ -212,31 +218,35 @@ pub(crate) fn point_bounds(isa: Isa, points: &[[f32; 3]]) -> ([[f32; 3]; 2], boo
 /// vectorises instead of waiting on one `min` chain per axis; a NaN or Inf turns the `v * 0`
 /// sums into NaN.
 #[inline(always)]
-fn point_bounds_portable(points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+fn point_bounds_portable<T: Coord>(points: &[[T; 3]]) -> ([[T; 3]; 2], bool) {
     const L: usize = 48;
-    let (mut lo, mut hi, mut zero) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L], [0f32; L]);
-    let flat = points.as_flattened();
-    let chunks = flat.chunks_exact(L);
+    let (inf, zero0) = (T::from(f32::INFINITY), T::from(0.0));
+    let neg_inf = T::from(f32::NEG_INFINITY);
+    let (mut lo, mut hi, mut zero) = ([inf; L], [neg_inf; L], [zero0; L]);
+    let chunks = points.as_flattened().chunks_exact(L);
     let rest = chunks.remainder();
+    let mut lane = |j: usize, v: T| {
+        lo[j] = if v < lo[j] { v } else { lo[j] };
+        hi[j] = if v > hi[j] { v } else { hi[j] };
+        zero[j] += v * zero0;
+    };
+    // whole chunks indexed with constant bounds (what lets the loop vectorise), then the rest
+    #[allow(clippy::needless_range_loop)]
     for c in chunks {
         for j in 0..L {
-            let v = c[j];
-            lo[j] = if v < lo[j] { v } else { lo[j] };
-            hi[j] = if v > hi[j] { v } else { hi[j] };
-            zero[j] += v * 0.0;
+            lane(j, c[j]);
         }
     }
     for (j, &v) in rest.iter().enumerate() {
-        lo[j] = if v < lo[j] { v } else { lo[j] };
-        hi[j] = if v > hi[j] { v } else { hi[j] };
-        zero[j] += v * 0.0;
+        lane(j, v);
     }
-    let mut out = [[f32::INFINITY; 3], [f32::NEG_INFINITY; 3]];
+    let mut out = [[inf; 3], [neg_inf; 3]];
     for j in 0..L {
-        out[0][j % 3] = out[0][j % 3].min(lo[j]);
-        out[1][j % 3] = out[1][j % 3].max(hi[j]);
+        let a = j % 3;
+        out[0][a] = if lo[j] < out[0][a] { lo[j] } else { out[0][a] };
+        out[1][a] = if hi[j] > out[1][a] { hi[j] } else { out[1][a] };
     }
-    (out, zero.iter().all(|&z| z == 0.0))
+    (out, zero.iter().all(|&z| z == zero0))
 }
 
 /// The scalar twin of [`voxel_words`].

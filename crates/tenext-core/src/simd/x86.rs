@@ -233,6 +233,6 @@ pub(super) unsafe fn voxel_words_avx512(points: &[[f32; 3]], q: &super::VoxelWor
 /// # Safety
 /// The CPU must support AVX-512F.
 #[target_feature(enable = "avx512f,avx2,fma")]
-pub(super) unsafe fn point_bounds_avx512(points: &[[f32; 3]]) -> ([[f32; 3]; 2], bool) {
+pub(super) unsafe fn point_bounds_avx512<T: super::Coord>(points: &[[T; 3]]) -> ([[T; 3]; 2], bool) {
     super::point_bounds_portable(points)
 }
