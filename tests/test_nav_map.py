@@ -143,3 +143,61 @@ def test_ground_beside_an_inferred_hazard_leaves_it_in_place() -> None:
     assert [20.1, 0.1] in world.obstacles_xy.tolist()
     world.add_scan(np.array([[20.12, 0.1, 0.0]]), np.ones(1), (10.0, 0.0))  # a return at the point
     assert world.obstacles_xy.shape[0] == 0
+
+
+def _open_ground(length: float = 20.0, half_width: float = 3.0) -> TraversabilityMap:
+    g = np.arange(0.0, length + 0.01, 0.25)
+    gx, gy = np.meshgrid(g, np.arange(-half_width, half_width + 0.01, 0.25))
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    world = TraversabilityMap(threshold=0.5)
+    world.add_scan(ground, np.ones(ground.shape[0]), (0.0, 0.0))
+    return world
+
+
+def test_a_goal_inside_the_margin_costs_the_margin_only_on_a_short_last_leg() -> None:
+    """An obstacle by the goal no longer takes the margin off the whole plan: only the last metre goes bare."""
+    from tenext.nav.closed_loop import _LEG, LoopParams, _clear_end, _plan
+
+    p = LoopParams(max_iterations=5000)
+    world = _open_ground()
+    # a wall of points across y = 0.6 from x = 6 to 9: the straight line passes it 0.6 m away
+    wall = np.column_stack([np.linspace(6.0, 9.0, 31), np.full(31, 0.6)])
+    world.add_obstacle_points(np.vstack([wall, [[18.0, 0.4]]]))  # and one 0.4 m from the goal
+    start, goal = np.array([1.0, 0.0]), np.array([18.0, 0.0])
+    tree = world.obstacle_tree()
+    assert tree.nearest_distance(goal.reshape(1, 2))[0] < p.robot_radius + p.margin  # the goal is in the margin
+    res = _plan(world, start, goal, p, seed=3)
+    assert res["success"]
+    path = np.asarray(res["path"])[:, :2]
+    np.testing.assert_allclose(path[-1], goal)
+    # every segment but the last keeps the margin; the last is short and keeps the bare radius
+    assert tree.segment_free(np.ascontiguousarray(path[:-2]), np.ascontiguousarray(path[1:-1]), p.robot_radius + p.margin).all()
+    assert np.hypot(*(path[-1] - path[-2])) <= _LEG + 1e-9
+    assert tree.segment_free(path[-2:-1].copy(), path[-1:].copy(), p.robot_radius).all()
+    assert res["path_length"] == pytest.approx(float(np.sum(np.hypot(*np.diff(path, axis=0).T))))
+    # no point within a leg of a goal ringed by obstacles has the margin's clearance: no leg (the bare radius)
+    ang = np.linspace(0, 2 * np.pi, 240, endpoint=False)
+    ring = np.vstack([goal + rr * np.column_stack([np.cos(ang), np.sin(ang)]) for rr in np.arange(0.4, 1.61, 0.05)])
+    boxed = _open_ground()
+    boxed.add_obstacle_points(ring)
+    assert _clear_end(boxed, goal, p, p.margin) is None
+    assert _clear_end(boxed, start, p, p.margin) is start  # a clear end needs no leg
+
+
+def test_a_corner_the_controller_cuts_too_close_is_driven_with_the_tight_look_ahead() -> None:
+    """The same path, predicted with half the look-ahead, keeps clear where the default look-ahead cuts in."""
+    from tenext.nav.closed_loop import LoopParams, _predict, _tight_controller, _trajectory_slack
+    from tenext.nav.controller import Pose
+
+    p = LoopParams()
+    world = _open_ground(12.0, 6.0)
+    # a path with a right-angle corner at (6, 0) and an obstacle inside it, 0.5 m from both legs
+    path = np.array([[1.0, 0.0], [6.0, 0.0], [6.0, 5.0]])
+    world.add_obstacle_points(np.array([[5.5, 0.5]]))
+    state = Pose(1.0, 0.0, 0.0)
+    default = _predict(state, path, path[-1], p.controller, partial=False)
+    tight_ctrl = _tight_controller(p)
+    assert tight_ctrl is not None and tight_ctrl.lookahead == p.tight_lookahead < p.controller.lookahead
+    tight = _predict(state, path, path[-1], tight_ctrl, partial=False)
+    assert _trajectory_slack(world, default, p, path[-1]) < 0 <= _trajectory_slack(world, tight, p, path[-1])
+    assert _tight_controller(LoopParams(tight_lookahead=0.0)) is None

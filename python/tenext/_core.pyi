@@ -40,7 +40,10 @@ def voxelize(
     batch: npt.NDArray[np.int32] | None = None,
     drop_non_finite: bool = False,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64], npt.NDArray[np.uint32], int]:
-    """``(coords, inverse, counts, dropped)``: coords ``(M, 3)`` ``[x, y, z]`` rows without ``batch``, ``(M, 4)`` ``[b, x, y, z]`` with it."""
+    """``(coords, inverse, counts, dropped)``.
+
+    coords are ``(M, 3)`` ``[x, y, z]`` rows without ``batch``, ``(M, 4)`` ``[b, x, y, z]`` with it.
+    """
 def kernel_map(
     in_coords: npt.NDArray[np.int32],
     out_coords: npt.NDArray[np.int32],

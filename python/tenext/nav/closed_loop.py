@@ -40,6 +40,7 @@ Classification is a callable, so this module needs no torch; `tenext.navigate` p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -81,7 +82,9 @@ class LoopParams:
     (`shadow_hazards`' ``seen``). Off by default: with ground-truth classes 0.15 m reached 60 of the
     bench's 64 reachable goals instead of 56, but with the shipped network, which is what drives,
     the bench collided 24 times instead of 21 (13 instead of 8 on reachable tasks, steep slopes 12
-    instead of 8), reaching 44 goals either way.
+    instead of 8), reaching 44 goals either way. ``tight_lookahead``: the controller's look-ahead
+    (metres) for a plan whose trajectory at the default look-ahead cuts a corner too close to an
+    obstacle (0 switches the retry off).
     """
 
     robot_radius: float = 0.3
@@ -105,6 +108,7 @@ class LoopParams:
     revise_cell: float = 0.2
     shadows: bool = True
     shadow_seen: float = 0.0
+    tight_lookahead: float = 0.5
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -160,6 +164,8 @@ class _Plan:
     partial: bool
     slack: float
     result: dict[str, Any]
+    controller: ControllerParams
+    """The controller the plan was predicted with, and is driven with."""
 
 
 def plan_on_map(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
@@ -174,17 +180,76 @@ def plan_on_map(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p
 
 def _plan(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float | None = None,
           shortcut: bool | None = None, bounds: tuple[float, float, float, float] | None = None) -> dict[str, Any]:
-    """RRT on the current map, with the bare radius when the start or goal lies within the margin of an obstacle.
+    """RRT on the current map; when the start or goal lies within the margin of an obstacle, a short leg.
 
-    That happens when the robot has drifted inside the margin or an obstacle stands near the goal; the
-    trajectory check still applies.
+    That happens when the robot has drifted inside the margin or an obstacle stands near the goal (or
+    near the sub-goal at the edge of the known ground). The plan then keeps the margin everywhere but
+    on a straight leg of at most `_LEG` metres, clear by the bare radius, between the start (goal) and
+    the nearest point that has the margin's clearance (`_clear_end`). Only when no such point exists is
+    the whole plan made with the bare radius (before legs, one obstacle by the goal took the margin off
+    the entire path, and the controller's trajectory along it then rarely stayed clear). The
+    trajectory check applies either way.
     """
     margin = p.margin if margin is None else margin
     shortcut = p.shortcut if shortcut is None else shortcut
     result = plan_on_map(world, start, goal, p, seed, margin, shortcut, bounds)
     reason = str(result["reason"])
     if not result["success"] and margin > 0 and ("start is in collision" in reason or "goal is in collision" in reason):
+        legged = _plan_with_legs(world, start, goal, p, seed, margin, shortcut, bounds)
+        if legged is not None:
+            return legged
         result = plan_on_map(world, start, goal, p, seed, 0.0, shortcut, bounds)
+    return result
+
+
+_LEG = 1.0
+"""Longest straight leg (m) `_plan` drives with the bare radius at either end of a plan: within a metre of
+the robot or of the path's end the trajectory check asks only for the clearance of that place."""
+
+
+def _clear_end(world: TraversabilityMap, at: np.ndarray, p: LoopParams, margin: float) -> np.ndarray | None:
+    """Where a plan with the margin may start or end near ``at``: ``at`` itself, a point near it, or None.
+
+    ``at`` itself if it clears every obstacle by ``r + margin``; else the supported point within `_LEG`
+    of it that does, nearest to it (the clearest on its ring), whose straight leg to ``at`` clears ``r``.
+    """
+    tree = world.obstacle_tree()
+    need = p.robot_radius + margin
+    if len(tree) == 0 or tree.nearest_distance(at.reshape(1, 2))[0] >= need:
+        return at
+    for rr in np.arange(0.1, _LEG + 1e-9, 0.1):
+        ang = np.linspace(0, 2 * np.pi, max(16, int(np.ceil(2 * np.pi * rr / 0.05))), endpoint=False)
+        ring = np.ascontiguousarray(at + rr * np.column_stack([np.cos(ang), np.sin(ang)]))
+        clear = tree.nearest_distance(ring)
+        ok = (clear >= need) & ~np.isnan(world.support().query(ring))
+        if not np.any(ok):
+            continue
+        cand, clear = ring[ok], clear[ok]
+        legs = tree.segment_free(cand, np.ascontiguousarray(np.repeat(at.reshape(1, 2), cand.shape[0], axis=0)),
+                                 p.robot_radius)
+        if np.any(legs):
+            return cand[legs][int(np.argmax(clear[legs]))]
+    return None
+
+
+def _plan_with_legs(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
+                    shortcut: bool, bounds: tuple[float, float, float, float] | None) -> dict[str, Any] | None:
+    """`_plan`'s plan with the margin between the clear points by the start and goal and legs at the ends, or None."""
+    a, b = _clear_end(world, start, p, margin), _clear_end(world, goal, p, margin)
+    if a is None or b is None:
+        return None
+    result = plan_on_map(world, a, b, p, seed, margin, shortcut, bounds)
+    if not result["success"]:
+        return None
+    path = np.asarray(result["path"], dtype=np.float64).reshape(-1, 3)
+    z = world.support().query(np.ascontiguousarray(np.vstack([start, goal])))
+    z = np.where(np.isnan(z), path[[0, -1], 2], z)  # a robot off the known ground: its plan's first height
+    head = [[float(start[0]), float(start[1]), float(z[0])]] if a is not start else []
+    tail = [[float(goal[0]), float(goal[1]), float(z[1])]] if b is not goal else []
+    path = np.vstack([np.asarray(head).reshape(-1, 3), path, np.asarray(tail).reshape(-1, 3)])
+    result = dict(result)
+    result["path"] = path.tolist()
+    result["path_length"] = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)))
     return result
 
 
@@ -275,7 +340,10 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
 
     Clear: ``r + check_margin`` from the mapped obstacles (`_trajectory_slack`). Tried in turn: the
     wider margin (twice), then the design's margin with and without shortcutting, each with its own
-    seed; failing all, the best plan is taken if it keeps ``r + fallback_margin``.
+    seed. Failing all, the same plans are predicted again with the tight look-ahead
+    (``LoopParams.tight_lookahead``): the controller then follows the path more closely where its
+    corners pass near obstacles (at a lower speed, since the speed scales with the look-ahead).
+    Failing that too, the best plan is taken if it keeps ``r + fallback_margin``.
 
     Returns (the plan or None, the last planner result, planning seconds, nodes expanded).
     """
@@ -296,6 +364,7 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
     variants = [(wide, p.shortcut), (wide, p.shortcut), (p.margin, p.shortcut), (p.margin, False), (p.margin, p.shortcut),
                 (p.margin, False)]
     best: _Plan | None = None
+    tried: list[_Plan] = []
     last: dict[str, Any] = {}
     secs, nodes = 0.0, 0
     for k in range(max(1, p.plan_attempts)):
@@ -323,7 +392,8 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
                 path = np.asarray(sub["path"], dtype=np.float64)
         ahead = _predict(state, path[:, :2], goal, p.controller, max_steps=max_steps, partial=partial)
         slack = _trajectory_slack(world, ahead, p, path[-1, :2])
-        plan = _Plan(path, partial, slack, result)
+        plan = _Plan(path, partial, slack, result, p.controller)
+        tried.append(plan)
         if os.environ.get("TENEXT_NAV_DEBUG"):
             print(f"  attempt {k} margin {margin} ok {result['success']} slack {slack:.3f} end {path[-1, :2].round(2).tolist()} "
                   f"here {here.round(2).tolist()} target {target.round(2).tolist()}")
@@ -331,9 +401,28 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
             return plan, result, secs, nodes
         if best is None or slack > best.slack:
             best = plan
+    tight = _tight_controller(p)
+    if tight is not None:
+        for plan in tried:
+            ahead = _predict(state, plan.path[:, :2], goal, tight, max_steps=max_steps, partial=plan.partial)
+            slack = _trajectory_slack(world, ahead, p, plan.path[-1, :2])
+            if os.environ.get("TENEXT_NAV_DEBUG"):
+                print(f"  tight look-ahead: slack {slack:.3f} (was {plan.slack:.3f})")
+            retry = _Plan(plan.path, plan.partial, slack, plan.result, tight)
+            if slack >= 0:
+                return retry, last, secs, nodes
+            if best is None or slack > best.slack:
+                best = retry
     if best is not None and best.slack >= p.fallback_margin - p.check_margin:
         return best, last, secs, nodes
     return None, last, secs, nodes
+
+
+def _tight_controller(p: LoopParams) -> ControllerParams | None:
+    """The controller with ``p.tight_lookahead`` (None when that is off or not tighter than the default)."""
+    if not 0 < p.tight_lookahead < p.controller.lookahead:
+        return None
+    return dataclasses.replace(p.controller, lookahead=p.tight_lookahead)
 
 
 def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, float], classify: Classifier,
@@ -398,7 +487,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
             why = result.get("reason", "no plan") if result else "no plan"
             reason = f"no path: {why}" if not result.get("success", False) else "no path: no plan's trajectory stays clear"
             break
-        path, partial = plan.path, plan.partial
+        path, partial, ctrl = plan.path, plan.partial, plan.controller
         path_xy = path[:, :2]
         if drop_obstacle and dropped is None and not partial and path.shape[0] >= 2:
             dropped = _drop_on_path(scene, path_xy, state, p.resense_every)
@@ -412,7 +501,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
                 sense(state)  # the end of a partial path (or of a stand-in goal's): look again, plan again
                 need_replan = True
                 break
-            nxt, progress = _advance(state, path_xy, progress, p.controller)
+            nxt, progress = _advance(state, path_xy, progress, ctrl)
             since_sense += math.hypot(nxt.x - state.x, nxt.y - state.y)
             state = nxt
             steps += 1
@@ -424,7 +513,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
                 if partial or not world.path_free(rest, p.robot_radius + p.margin):
                     need_replan = True
                     break
-                ahead = _predict(state, path_xy, goal_xy, p.controller, progress, max(1, p.max_control_steps - steps), partial)
+                ahead = _predict(state, path_xy, goal_xy, ctrl, progress, max(1, p.max_control_steps - steps), partial)
                 if _trajectory_slack(world, ahead, p, path_xy[-1]) < 0:
                     need_replan = True
                     break
