@@ -33,6 +33,9 @@ little of some hazards:
 - Inferred hazards (dark strips, lost rays) give way to a later return at the point itself
   (`TraversabilityMap.inferred_reach`), never to ground merely in the same cell, which the crest
   before a strip always is.
+- A start or goal within the margin of an obstacle costs the margin only on a straight leg of at
+  most 1 m at that end of the plan, not on the whole path; a plan whose trajectory still cuts a
+  corner too close is driven with a tighter look-ahead (``tight_lookahead``) if that keeps clear.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
