@@ -109,6 +109,22 @@ pub fn check_coords(coords: &[[i32; 4]], reach: i64) -> Result<()> {
     if !(0..=(1 << AXIS_BITS)).contains(&reach) {
         return Err(Error::invalid(format!("kernel reach {reach} is not in [0, {}]", 1 << AXIS_BITS)));
     }
+    // One branch-free pass first (unsigned range tests OR-ed together: it vectorises): a per-row
+    // check with an early exit took 5-10 ns a row, a large share of a small kernel map. Only a
+    // set that fails is walked row by row, to name the first row out of range.
+    let (lo, hi) = (COORD_MIN as i64 + reach, COORD_MAX as i64 - reach);
+    if lo <= hi {
+        let (lo, span) = (lo as i32, (hi - lo) as u32);
+        let bad = coords.iter().fold(false, |bad, c| {
+            bad | (c[0] as u32 > BATCH_MAX as u32)
+                | (c[1].wrapping_sub(lo) as u32 > span)
+                | (c[2].wrapping_sub(lo) as u32 > span)
+                | (c[3].wrapping_sub(lo) as u32 > span)
+        });
+        if !bad {
+            return Ok(());
+        }
+    }
     coords.iter().try_for_each(|&c| check_coord(c, reach))
 }
 
@@ -158,5 +174,24 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.contains("131071") && msg.contains("z coordinate"), "{msg}");
         assert!(check_coords(&[[0, 0, 0, COORD_MAX - 2]], 2).is_ok());
+    }
+
+    #[test]
+    fn the_set_check_agrees_with_the_row_check_and_names_the_first_bad_row() {
+        let vals = [COORD_MIN, COORD_MIN + 2, -1, 0, 5, COORD_MAX - 3, COORD_MAX];
+        let mut rng = crate::test_utils::Lcg::new(11);
+        for reach in [0i64, 1, 3] {
+            for n in [1usize, 2, 7, 40] {
+                for _ in 0..200 {
+                    let pick = |rng: &mut crate::test_utils::Lcg| vals[rng.next() as usize % vals.len()];
+                    let set: Vec<[i32; 4]> = (0..n)
+                        .map(|_| [[0, 3, BATCH_MAX, BATCH_MAX + 1, -1][rng.next() as usize % 5], pick(&mut rng), pick(&mut rng), pick(&mut rng)])
+                        .collect();
+                    let first_bad = set.iter().find_map(|&c| check_coord(c, reach).err()).map(|e| e.to_string());
+                    assert_eq!(check_coords(&set, reach).err().map(|e| e.to_string()), first_bad, "{set:?} reach {reach}");
+                }
+            }
+        }
+        assert!(check_coords(&[], 3).is_ok());
     }
 }
