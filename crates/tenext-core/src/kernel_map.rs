@@ -20,6 +20,8 @@ use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
 use crate::parallel;
 use crate::sort::argsort;
 
+mod lattice;
+
 /// Largest supported kernel size (31³ = 29,791 offsets).
 pub const MAX_KERNEL_SIZE: u32 = 31;
 
@@ -150,8 +152,13 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
         return Err(Error::invalid(format!("kernel reach {reach} (kernel, stride and dilation) exceeds {COORD_MAX}")));
     }
     check_coords(out_coords, reach)?;
-    check_coords(in_coords, 0)?;
+    if !std::ptr::eq(in_coords, out_coords) {
+        check_coords(in_coords, 0)?;
+    }
 
+    if let Some(map) = lattice::lattice_map(in_coords, out_coords, p)? {
+        return Ok(map);
+    }
     let offsets = kernel_offsets(p.kernel_size);
     let (input, in_keys) = SortedSet::new(in_coords);
     if let Some(w) = in_keys.windows(2).find(|w| w[0] == w[1]) {
@@ -476,24 +483,10 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
             let n = len_of(k);
             let (ins, outs) = (&mut ins[at..at + n], &mut outs[at..at + n]);
             at += n;
-            // (sorted output position, sorted input position) of every pair, ascending output.
-            let split = |w: &u64| ((w >> 32) as usize, (w & 0xFFFF_FFFF) as usize);
             match source(k) {
-                None => write_pairs((0..n_sites).map(|j| (j, j)), input, output, ins, outs, &mut ranks),
-                Some((l, false)) => {
-                    write_pairs(lists.iter().flat_map(|t| t[l].iter()).map(split), input, output, ins, outs, &mut ranks)
-                }
-                Some((l, true)) => write_pairs(
-                    lists.iter().flat_map(|t| t[l].iter()).map(|w| {
-                        let (o, i) = split(w);
-                        (i, o)
-                    }),
-                    input,
-                    output,
-                    ins,
-                    outs,
-                    &mut ranks,
-                ),
+                None => write_centre(input, output, ins, outs),
+                Some((l, false)) => write_pairs::<false>(lists, l, input, output, ins, outs, &mut ranks),
+                Some((l, true)) => write_pairs::<true>(lists, l, input, output, ins, outs, &mut ranks),
             }
         }
     };
@@ -504,57 +497,98 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
 }
 
 /// Scratch of [`write_pairs`] when the caller's output rows are not in sorted order: one bit per
-/// caller output row (the rows one offset pairs), and the number of set bits before each 64-row word.
+/// caller output row (the rows one offset pairs), and each paired row's input row.
 #[derive(Default)]
 struct RowRanks {
     bits: Vec<u64>,
-    before: Vec<u32>,
+    input_of: Vec<i32>,
 }
 
-/// Writes one offset's pairs (sorted output position, sorted input position), given in ascending
-/// output position, as caller rows in ascending caller output row.
+/// The (sorted output position, sorted input position) of a gathered pair; `SWAP` reads a mirrored
+/// list, whose words hold (input, output).
+#[inline(always)]
+fn split_pair<const SWAP: bool>(w: u64) -> (usize, usize) {
+    let (hi, lo) = ((w >> 32) as usize, (w & 0xFFFF_FFFF) as usize);
+    if SWAP {
+        (lo, hi)
+    } else {
+        (hi, lo)
+    }
+}
+
+/// The centre offset of a submanifold map: every site with itself, in caller order.
+fn write_centre(input: &SortedSet, output: &SortedSet, ins: &mut [i32], outs: &mut [i32]) {
+    match output.perm.as_deref() {
+        // caller rows in order: row r pairs with itself
+        Some(_) => {
+            for (r, (i, o)) in ins.iter_mut().zip(outs.iter_mut()).enumerate() {
+                (*i, *o) = (r as i32, r as i32);
+            }
+        }
+        None => {
+            for (j, (i, o)) in ins.iter_mut().zip(outs.iter_mut()).enumerate() {
+                (*i, *o) = (input.row(j), j as i32);
+            }
+        }
+    }
+}
+
+/// Writes list `l` of every task (pairs of one offset, ascending output position across the
+/// tasks) as caller rows in ascending caller output row.
 ///
-/// An offset pairs each output at most once, so a pair's place in caller order is the number of
-/// paired caller rows below its own: the rows are marked in a bit set, and the place of row `r`
-/// is the bits set before its word plus those below it within the word. Two passes over the pairs
-/// and one over `n_out / 64` words, where sorting by caller row took two radix passes.
-#[inline]
-fn write_pairs(
-    pairs: impl Iterator<Item = (usize, usize)> + Clone,
+/// An offset pairs each output at most once, so with the caller's rows not in sorted order one
+/// pass marks every paired caller row in a bit set and notes its input row, and a pass over the
+/// set bits in ascending order writes the pairs out. Two passes, where sorting by caller row took
+/// two radix passes and ranking each pair by counting the bits below it took three.
+fn write_pairs<const SWAP: bool>(
+    lists: &[OffsetLists],
+    l: usize,
     input: &SortedSet,
     output: &SortedSet,
     ins: &mut [i32],
     outs: &mut [i32],
-    ranks: &mut RowRanks,
+    scratch: &mut RowRanks,
 ) {
     let Some(perm) = output.perm.as_deref() else {
-        for ((i, o), (so, si)) in ins.iter_mut().zip(outs.iter_mut()).zip(pairs) {
-            *i = input.row(si);
-            *o = so as i32;
+        let mut at = 0;
+        for list in lists.iter().map(|t| &t[l]) {
+            for (&w, (i, o)) in list.iter().zip(ins[at..].iter_mut().zip(outs[at..].iter_mut())) {
+                let (so, si) = split_pair::<SWAP>(w);
+                (*i, *o) = (input.row(si), so as i32);
+            }
+            at += list.len();
         }
         return;
     };
-    let n_words = perm.len().div_ceil(64);
-    ranks.bits.clear();
-    ranks.bits.resize(n_words, 0);
-    for (so, _) in pairs.clone() {
-        let r = perm[so] as usize;
-        ranks.bits[r >> 6] |= 1 << (r & 63);
+    let RowRanks { bits, input_of } = scratch;
+    bits.clear();
+    bits.resize(perm.len().div_ceil(64), 0);
+    input_of.resize(perm.len(), 0);
+    for list in lists.iter().map(|t| &t[l]) {
+        for &w in list {
+            let (so, si) = split_pair::<SWAP>(w);
+            let r = perm[so] as usize;
+            bits[r >> 6] |= 1 << (r & 63);
+            input_of[r] = input.row(si);
+        }
     }
-    ranks.before.clear();
-    ranks.before.extend(ranks.bits.iter().scan(0u32, |sum, &w| Some(std::mem::replace(sum, *sum + w.count_ones()))));
-    for (so, si) in pairs {
-        let r = perm[so] as usize;
-        let below = ranks.bits[r >> 6] & !(u64::MAX << (r & 63));
-        let at = (ranks.before[r >> 6] + below.count_ones()) as usize;
-        ins[at] = input.row(si);
-        outs[at] = r as i32;
+    let mut pairs = ins.iter_mut().zip(outs.iter_mut());
+    for (wi, &word) in bits.iter().enumerate() {
+        let mut word = word;
+        while word != 0 {
+            let r = (wi << 6) | word.trailing_zeros() as usize;
+            word &= word - 1;
+            if let Some((i, o)) = pairs.next() {
+                (*i, *o) = (input_of[r], r as i32);
+            }
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::key::COORD_MIN;
     use crate::test_utils::{lidar_like_voxels, Lcg};
     use proptest::prelude::*;
     use std::collections::BTreeMap;
@@ -649,6 +683,64 @@ mod tests {
         assert!(strided_map_from_downsample(&fine, &d.coords, &[0, 5], 2, 1).is_err());
         // a set that did not come from this downsample: a row two cells away from its "site"
         assert!(strided_map_from_downsample(&[[0, 4, 0, 0]], &[[0, 0, 0, 0]], &[0], 2, 1).is_err());
+    }
+
+    #[test]
+    fn a_coarse_side_on_the_kernel_lattice_takes_the_hash_path_and_matches_brute_force() {
+        let mut rng = Lcg::new(21);
+        for &ts in &[1, 2, 4] {
+            for &k in &[2u32, 4] {
+                for &batches in &[1, 3] {
+                    let fine = random_coords(&mut rng, 600, 9, ts, batches);
+                    let coarse = coarsen(&fine, k as i32 * ts);
+                    let mut shuffled = coarse.clone();
+                    for i in (1..shuffled.len()).rev() {
+                        shuffled.swap(i, rng.next() as usize % (i + 1));
+                    }
+                    for c in [&coarse, &shuffled] {
+                        let p = KernelMapParams { kernel_size: k, tensor_stride: ts, dilation: 1, transposed: false };
+                        let pt = KernelMapParams { transposed: true, ..p };
+                        let down = lattice::lattice_map(&fine, c, p).unwrap().expect("on the lattice");
+                        assert_eq!(down, brute(&fine, c, p), "down k{k} ts{ts}");
+                        let up = lattice::lattice_map(c, &fine, pt).unwrap().expect("on the lattice");
+                        assert_eq!(up, brute(c, &fine, pt), "up k{k} ts{ts}");
+                    }
+                    // a coarse side off the lattice (k * ts = 4 ts, sites at multiples of 2 ts) is searched
+                    let half_coarse = coarsen(&fine, 2 * ts);
+                    if k == 4 && half_coarse.iter().any(|c| c[1..].iter().any(|v| v % (4 * ts) != 0)) {
+                        let p = KernelMapParams { kernel_size: k, tensor_stride: ts, dilation: 1, transposed: false };
+                        assert!(lattice::lattice_map(&fine, &half_coarse, p).unwrap().is_none());
+                    }
+                }
+            }
+        }
+        // next to the lowest coordinate with a lattice of 6 (not a power of two), the parent of the
+        // lowest fine sites lies below the key range: they pair nothing
+        let low_site = COORD_MIN + 8; // -131064: the lowest multiple of 6 whose kernel reach (5) stays in range
+        let fine = [[0, COORD_MIN, 0, 0], [0, COORD_MIN + 3, 0, 1], [0, low_site + 5, 5, 5], [0, 7, 8, 9], [0, 8, 6, 6]];
+        let coarse = [[0, low_site, 0, 0], [0, 6, 6, 6]];
+        let p = KernelMapParams::new(6);
+        let m = lattice::lattice_map(&fine, &coarse, p).unwrap().expect("on the lattice");
+        assert_eq!(m, brute(&fine, &coarse, p));
+        assert_eq!(m.len(), 3);
+        assert_eq!(kernel_map_with_params(&fine, &coarse, p).unwrap(), m);
+    }
+
+    #[test]
+    fn the_hash_path_reports_duplicate_inputs_and_leaves_repeated_outputs_to_the_search() {
+        let p = KernelMapParams::new(2);
+        let pt = KernelMapParams { transposed: true, ..p };
+        let coarse = [[0, 0, 0, 0], [0, 2, 0, 0]];
+        // duplicate fine rows, with a parent and without one
+        for fine in [[[0, 1, 0, 0], [0, 1, 0, 0], [0, 3, 1, 1]], [[0, 9, 9, 9], [0, 9, 9, 9], [0, 1, 0, 0]]] {
+            assert!(matches!(kernel_map_with_params(&fine, &coarse, p), Err(Error::InvalidArgument(_))), "{fine:?}");
+        }
+        // a repeated coarse output is searched as any other set; a repeated coarse input is an error
+        let fine = [[0, 1, 0, 0], [0, 0, 1, 1], [0, 3, 1, 0]];
+        let repeated = [[0, 0, 0, 0], [0, 2, 0, 0], [0, 0, 0, 0]];
+        assert!(lattice::lattice_map(&fine, &repeated, p).unwrap().is_none());
+        assert_eq!(kernel_map_with_params(&fine, &repeated, p).unwrap(), brute(&fine, &repeated, p));
+        assert!(matches!(kernel_map_with_params(&repeated, &fine, pt), Err(Error::InvalidArgument(_))));
     }
 
     #[test]
