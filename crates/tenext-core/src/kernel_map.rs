@@ -8,12 +8,17 @@
 //! - transposed convolution: iff `c_out(o) = c_in(i) + step * d_k` (`tensor_stride` is the
 //!   output's, the finer one), which is the down map with inputs and outputs swapped.
 //!
-//! Algorithm: both coordinate sets are sorted by key, so each `(b, x, y)` column is a contiguous
-//! run of ascending z. For each output column the neighbouring input columns are found by a merge
-//! over the sorted column list (no hashing), and the z windows by moving pointers, so the work is
-//! linear in voxels and pairs rather than one hash probe per voxel and offset. Pairs are gathered
-//! per output, then counting-sorted by offset in the caller's output order, which gives the
-//! required "grouped by offset, sorted by output row" layout without a comparison sort.
+//! Algorithm: both coordinate sets are sorted by key (no hashing). For a kernel column
+//! `(dx, dy)` the inputs of an output key `K` are a contiguous run of the sorted input keys,
+//! `K + (dx, dy, z window)`, whose lower end only grows with `K`: up to 3^3 one merge join per
+//! kernel column finds every pair. Larger kernels walk the `(b, x, y)` columns instead: for each
+//! output column a merge over the sorted column list finds the neighbouring input columns and
+//! moving pointers the z windows, visiting only columns that exist. Either way the work is linear
+//! in voxels and pairs rather than one hash probe per voxel and offset. Pairs are gathered per
+//! output, then placed per offset in the caller's output order, which gives the required
+//! "grouped by offset, sorted by output row" layout without a comparison sort. An even kernel
+//! whose coarse side lies on its own lattice (a stride-2 map on a downsampled set) takes one
+//! hash probe per fine site instead (`lattice.rs`).
 
 use crate::error::{Error, Result};
 use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
@@ -160,13 +165,12 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
         return Ok(map);
     }
     let offsets = kernel_offsets(p.kernel_size);
-    let (input, in_keys) = SortedSet::new(in_coords);
-    if let Some(w) = in_keys.windows(2).find(|w| w[0] == w[1]) {
+    let input = SortedSet::new(in_coords);
+    if let Some(w) = input.keys.windows(2).find(|w| w[0] == w[1]) {
         return Err(Error::invalid(format!("in_coords has duplicate rows ({:?})", crate::key::unpack_key(w[0]))));
     }
-    drop(in_keys);
     // The same slice for both sides (a submanifold map) shares one sort.
-    let output = (!std::ptr::eq(in_coords, out_coords)).then(|| SortedSet::new(out_coords).0);
+    let output = (!std::ptr::eq(in_coords, out_coords)).then(|| SortedSet::new(out_coords));
     let output = output.as_ref().unwrap_or(&input);
 
     let sign = if p.transposed { -1 } else { 1 };
@@ -174,7 +178,18 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     // A submanifold map of an odd kernel is symmetric: `(i, o)` at offset `d` is `(o, i)` at `-d`,
     // and the centre pairs every site with itself. Only the offsets before the centre are searched.
     let half = std::ptr::eq(in_coords, out_coords) && p.kernel_size % 2 == 1 && !p.transposed;
-    let lists = gather_pairs(&input, output, &axis, offsets.len(), half);
+    // Small kernels: one merge join of the sorted keys per (dx, dy) kernel column. Larger ones:
+    // the column search, which visits only the input columns that exist next to each output
+    // column, where the merge joins would visit every output once per kernel column (49 at 7^3).
+    // Measured on LiDAR sets (0.05 and 0.2 m, alternating binaries, 2 threads): 3^3 maps 10-25%
+    // faster by merge joins, 7^3 maps level or slower.
+    let lists = if p.kernel_size <= 3 {
+        merge_pairs(&input, output, &axis, offsets.len(), half)
+    } else {
+        let cin = Columns::new(&input.keys);
+        let cout = (!std::ptr::eq(&input, output)).then(|| Columns::new(&output.keys));
+        gather_pairs(&cin, cout.as_ref().unwrap_or(&cin), &axis, offsets.len(), half)
+    };
     let (in_idx, out_idx, offset_ptr) = assemble(&lists, &input, output, offsets.len(), half)?;
     Ok(KernelMap { offsets, in_idx, out_idx, offset_ptr })
 }
@@ -270,10 +285,38 @@ pub fn strided_map_from_downsample(fine: &[[i32; 4]], coarse: &[[i32; 4]], inver
     Ok(KernelMap { offsets: kernel_offsets(kernel_size), in_idx, out_idx, offset_ptr })
 }
 
-/// A coordinate set sorted by key, split into (b, x, y) columns.
+/// A coordinate set sorted by key.
 struct SortedSet {
     /// Sorted position -> caller's row; `None` when the caller's rows are already sorted.
     perm: Option<Vec<u32>>,
+    /// The keys in ascending order.
+    keys: Vec<u64>,
+}
+
+impl SortedSet {
+    /// The sorted set. Sorted input (a voxelize or downsample result, or a coarser set of the
+    /// encoder) is detected and not sorted again.
+    fn new(coords: &[[i32; 4]]) -> Self {
+        let keys = pack_all(coords);
+        let sorted_already = parallel::map_tasks(keys.len().div_ceil(1 << 15), |t| {
+            let piece = &keys[t << 15..((t + 1) << 15).min(keys.len())];
+            piece.windows(2).all(|w| w[0] <= w[1]) && (t == 0 || keys[(t << 15) - 1] <= piece[0])
+        });
+        if sorted_already.iter().all(|&b| b) {
+            SortedSet { perm: None, keys }
+        } else {
+            let s = argsort(&keys);
+            SortedSet { perm: Some(s.perm), keys: s.keys }
+        }
+    }
+    #[inline]
+    fn row(&self, sorted_pos: usize) -> i32 {
+        self.perm.as_ref().map_or(sorted_pos, |p| p[sorted_pos] as usize) as i32
+    }
+}
+
+/// A sorted set split into (b, x, y) columns, for the column search ([`gather_pairs`]).
+struct Columns {
     /// Column key (`key >> AXIS_BITS`) of each column, ascending.
     col_keys: Vec<u64>,
     /// Column `c` is sorted positions `col_start[c]..col_start[c + 1]`.
@@ -282,21 +325,8 @@ struct SortedSet {
     z: Vec<i32>,
 }
 
-impl SortedSet {
-    /// The sorted set and its sorted keys. Sorted input (a voxelize or downsample result, or a
-    /// coarser set of the encoder) is detected and not sorted again.
-    fn new(coords: &[[i32; 4]]) -> (Self, Vec<u64>) {
-        let keys = pack_all(coords);
-        let sorted_already = parallel::map_tasks(keys.len().div_ceil(1 << 15), |t| {
-            let piece = &keys[t << 15..((t + 1) << 15).min(keys.len())];
-            piece.windows(2).all(|w| w[0] <= w[1]) && (t == 0 || keys[(t << 15) - 1] <= piece[0])
-        });
-        let (keys, perm) = if sorted_already.iter().all(|&b| b) {
-            (keys, None)
-        } else {
-            let s = argsort(&keys);
-            (s.keys, Some(s.perm))
-        };
+impl Columns {
+    fn new(keys: &[u64]) -> Self {
         let mut col_keys = Vec::new();
         let mut col_start = Vec::new();
         let mut prev = u64::MAX;
@@ -309,12 +339,8 @@ impl SortedSet {
             }
         }
         col_start.push(keys.len() as u32);
-        let z = parallel::map_chunks(&keys, |&k| ((k & ((1 << AXIS_BITS) - 1)) as i64 - (1i64 << (AXIS_BITS - 1))) as i32);
-        (SortedSet { perm, col_keys, col_start, z }, keys)
-    }
-    #[inline]
-    fn row(&self, sorted_pos: usize) -> i32 {
-        self.perm.as_ref().map_or(sorted_pos, |p| p[sorted_pos] as usize) as i32
+        let z = parallel::map_chunks(keys, |&k| ((k & ((1 << AXIS_BITS) - 1)) as i64 - (1i64 << (AXIS_BITS - 1))) as i32);
+        Columns { col_keys, col_start, z }
     }
 }
 
@@ -326,6 +352,9 @@ struct AxisDeltas {
     /// `index[delta - min]`: the kernel index (ix / iy / iz) of a delta, `u32::MAX` off the grid.
     index: Vec<u32>,
     kernel_size: u32,
+    /// With a step of +1 or -1 every delta from `min` to `max` is on the grid, and its kernel
+    /// index is `(delta - min)` (step +1) or `(max - delta)` (step -1): `Some(step)`.
+    unit: Option<i32>,
 }
 
 impl AxisDeltas {
@@ -340,7 +369,8 @@ impl AxisDeltas {
         for (i, &d) in deltas.iter().enumerate() {
             index[(d - min) as usize] = i as u32;
         }
-        AxisDeltas { min, max, index, kernel_size }
+        let unit = (signed_step.abs() == 1).then_some(signed_step);
+        AxisDeltas { min, max, index, kernel_size, unit }
     }
     /// The kernel index of `delta`, if it is one of the deltas.
     #[inline]
@@ -361,7 +391,7 @@ type OffsetLists = Vec<Vec<u64>>;
 /// With `half` (a submanifold map of an odd kernel with a positive step), only the offsets before
 /// the centre (`dx < 0`, or `dx = 0` and `dy < 0`, or `dx = dy = 0` and `dz < 0`) are searched;
 /// [`assemble`] mirrors them and adds the centre.
-fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets: usize, half: bool) -> Vec<OffsetLists> {
+fn gather_pairs(input: &Columns, output: &Columns, d: &AxisDeltas, n_offsets: usize, half: bool) -> Vec<OffsetLists> {
     let n_cols = output.col_keys.len();
     let chunk = parallel::chunk_len(n_cols, 256);
     let kk = d.kernel_size;
@@ -408,7 +438,11 @@ fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets
                         let first = ((ix * kk + iy) * kk) as usize;
                         let z_max = if dx == 0 && dy == 0 { z_max_same_col } else { d.max };
                         let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
-                        merge_column(out_z, o_lo, in_z, i_lo, d, z_max, lists);
+                        if d.unit.is_some() {
+                            merge_column::<true>(out_z, o_lo, in_z, i_lo, d, z_max, lists);
+                        } else {
+                            merge_column::<false>(out_z, o_lo, in_z, i_lo, d, z_max, lists);
+                        }
                     }
                     ci += 1;
                 }
@@ -418,23 +452,91 @@ fn gather_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets
     })
 }
 
+/// Finds every pair by one merge join of the sorted keys per `(dx, dy)` kernel column: for an
+/// output key `K`, the inputs of that column are the keys in `[K + off + d.min, K + off + d.max]`
+/// with `off = dx << 2F | dy << F` (`F = AXIS_BITS`), a contiguous run of the sorted input keys
+/// (the reach check keeps every field from carrying), whose lower end only grows with `K`.
+fn merge_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets: usize, half: bool) -> Vec<OffsetLists> {
+    let n_out = output.keys.len();
+    let kk = d.kernel_size;
+    let deltas: Vec<(i32, u32)> = (d.min..=d.max).filter_map(|v| Some((v, d.lookup(v)?))).collect();
+    // (offset of the column, first weight row, largest z delta) of every searched kernel column
+    let mut combos: Vec<(i64, usize, i32)> = Vec::new();
+    for &(dx, ix) in &deltas {
+        for &(dy, iy) in &deltas {
+            let before_centre = dx < 0 || (dx == 0 && dy < 0);
+            let centre_col = dx == 0 && dy == 0;
+            if half && !before_centre && !centre_col {
+                continue;
+            }
+            let z_max = if half && centre_col { -1 } else { d.max };
+            combos.push((((dx as i64) << (2 * AXIS_BITS)) + ((dy as i64) << AXIS_BITS), ((ix * kk + iy) * kk) as usize, z_max));
+        }
+    }
+    let n_lists = if half { n_offsets / 2 } else { n_offsets };
+    let chunk = parallel::chunk_len(n_out, 1024);
+    let ik = &input.keys;
+    parallel::map_tasks(n_out.div_ceil(chunk), |t| {
+        let outs = &output.keys[t * chunk..((t + 1) * chunk).min(n_out)];
+        let base = t * chunk;
+        let guess = outs.len() * 2 / n_offsets + 16;
+        let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(guess)).collect();
+        for &(off, first, z_max) in &combos {
+            let Some(&k0) = outs.first() else { break };
+            let lo_of = |k: u64| (k as i64 + off + d.min as i64) as u64;
+            let mut p = ik.partition_point(|&v| v < lo_of(k0));
+            let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
+            for (a, &k) in outs.iter().enumerate() {
+                let centre = (k as i64 + off) as u64;
+                let lo = lo_of(k);
+                while p < ik.len() && ik[p] < lo {
+                    p += 1;
+                }
+                let hi = (centre as i64 + z_max as i64) as u64;
+                let s = ((base + a) as u64) << 32;
+                let mut q = p;
+                while q < ik.len() && ik[q] <= hi {
+                    if let Some(iz) = d.lookup((ik[q] as i64 - centre as i64) as i32) {
+                        lists[iz as usize].push(s | q as u64);
+                    }
+                    q += 1;
+                }
+            }
+        }
+        lists
+    })
+}
+
 /// Pairs of one output column (z values `out_z` from sorted position `o_lo`) with one input
-/// column, for z deltas up to `z_max`, pushed to `lists[iz]`.
-#[inline]
-fn merge_column(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, z_max: i32, lists: &mut [Vec<u64>]) {
+/// column, for z deltas up to `z_max`, pushed to `lists[iz]`. `UNIT` (a step of +1 or -1, see
+/// [`AxisDeltas::unit`]): every delta in the window is on the grid and its index is arithmetic,
+/// no table lookup and no test per candidate.
+#[inline(always)]
+fn merge_column<const UNIT: bool>(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, z_max: i32, lists: &mut [Vec<u64>]) {
+    let (base, sign) = match d.unit {
+        Some(1) => (d.min, 1),
+        _ => (d.max, -1),
+    };
     let mut lo = 0;
     for (a, &z) in out_z.iter().enumerate() {
         while lo < in_z.len() && in_z[lo] < z + d.min {
             lo += 1;
         }
         let s = ((o_lo + a) as u64) << 32;
+        let z_hi = z + z_max;
         for (q, &zi) in in_z.iter().enumerate().skip(lo) {
-            if zi > z + z_max {
+            if zi > z_hi {
                 break;
             }
-            if let Some(iz) = d.lookup(zi - z) {
-                lists[iz as usize].push(s | (i_lo + q) as u64);
-            }
+            let iz = if UNIT {
+                ((zi - z - base) * sign) as u32
+            } else {
+                match d.lookup(zi - z) {
+                    Some(iz) => iz,
+                    None => continue,
+                }
+            };
+            lists[iz as usize].push(s | (i_lo + q) as u64);
         }
     }
 }
@@ -452,7 +554,7 @@ type Grouped = (Vec<i32>, Vec<i32>, Vec<i64>);
 /// list is still in ascending output order.
 fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize, half: bool) -> Result<Grouped> {
     let centre = n_offsets / 2;
-    let n_sites = output.col_start.last().map_or(0, |&n| n as usize);
+    let n_sites = output.keys.len();
     // Where the pairs of offset k come from: (list index, swapped), or None for the centre.
     let source = |k: usize| -> Option<(usize, bool)> {
         match (half, k.cmp(&centre)) {
