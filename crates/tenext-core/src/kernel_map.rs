@@ -355,6 +355,8 @@ struct AxisDeltas {
     /// With a step of +1 or -1 every delta from `min` to `max` is on the grid, and its kernel
     /// index is `(delta - min)` (step +1) or `(max - delta)` (step -1): `Some(step)`.
     unit: Option<i32>,
+    /// `(base, sign)` of [`AxisDeltas::unit_index`]: `(min, 1)` or `(max, -1)`.
+    unit_base_sign: (i32, i32),
 }
 
 impl AxisDeltas {
@@ -370,7 +372,14 @@ impl AxisDeltas {
             index[(d - min) as usize] = i as u32;
         }
         let unit = (signed_step.abs() == 1).then_some(signed_step);
-        AxisDeltas { min, max, index, kernel_size, unit }
+        let unit_base_sign = if signed_step > 0 { (min, 1) } else { (max, -1) };
+        AxisDeltas { min, max, index, kernel_size, unit, unit_base_sign }
+    }
+    /// The kernel index of `delta` within `min..=max` when the step is a unit (arithmetic, no
+    /// table and no test).
+    #[inline(always)]
+    fn unit_index(&self, delta: i32) -> u32 {
+        ((delta - self.unit_base_sign.0) * self.unit_base_sign.1) as u32
     }
     /// The kernel index of `delta`, if it is one of the deltas.
     #[inline]
@@ -482,29 +491,44 @@ fn merge_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets:
         let guess = outs.len() * 2 / n_offsets + 16;
         let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(guess)).collect();
         for &(off, first, z_max) in &combos {
-            let Some(&k0) = outs.first() else { break };
-            let lo_of = |k: u64| (k as i64 + off + d.min as i64) as u64;
-            let mut p = ik.partition_point(|&v| v < lo_of(k0));
             let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
-            for (a, &k) in outs.iter().enumerate() {
-                let centre = (k as i64 + off) as u64;
-                let lo = lo_of(k);
-                while p < ik.len() && ik[p] < lo {
-                    p += 1;
-                }
-                let hi = (centre as i64 + z_max as i64) as u64;
-                let s = ((base + a) as u64) << 32;
-                let mut q = p;
-                while q < ik.len() && ik[q] <= hi {
-                    if let Some(iz) = d.lookup((ik[q] as i64 - centre as i64) as i32) {
-                        lists[iz as usize].push(s | q as u64);
-                    }
-                    q += 1;
-                }
+            if d.unit.is_some() {
+                join_column::<true>(ik, outs, base, off, z_max, d, lists);
+            } else {
+                join_column::<false>(ik, outs, base, off, z_max, d, lists);
             }
         }
         lists
     })
+}
+
+/// The pairs of one kernel column (key offset `off`, z deltas up to `z_max`) for the sorted
+/// output keys `outs` (sorted positions from `base`), pushed to `lists[iz]`: one merge join with
+/// the sorted input keys `ik`. `UNIT`: see [`merge_column`].
+#[inline(always)]
+fn join_column<const UNIT: bool>(ik: &[u64], outs: &[u64], base: usize, off: i64, z_max: i32, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
+    let Some(&k0) = outs.first() else { return };
+    let lo_of = |k: u64| (k as i64 + off + d.min as i64) as u64;
+    let mut p = ik.partition_point(|&v| v < lo_of(k0));
+    for (a, &k) in outs.iter().enumerate() {
+        let centre = (k as i64 + off) as u64;
+        let lo = lo_of(k);
+        while p < ik.len() && ik[p] < lo {
+            p += 1;
+        }
+        let hi = (centre as i64 + z_max as i64) as u64;
+        let s = ((base + a) as u64) << 32;
+        // an index loop: `iter().skip(p)` cost a third more instructions here
+        let mut q = p;
+        while q < ik.len() && ik[q] <= hi {
+            let dz = (ik[q] as i64 - centre as i64) as i32;
+            let iz = if UNIT { Some(d.unit_index(dz)) } else { d.lookup(dz) };
+            if let Some(iz) = iz {
+                lists[iz as usize].push(s | q as u64);
+            }
+            q += 1;
+        }
+    }
 }
 
 /// Pairs of one output column (z values `out_z` from sorted position `o_lo`) with one input
@@ -513,10 +537,6 @@ fn merge_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets:
 /// no table lookup and no test per candidate.
 #[inline(always)]
 fn merge_column<const UNIT: bool>(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo: usize, d: &AxisDeltas, z_max: i32, lists: &mut [Vec<u64>]) {
-    let (base, sign) = match d.unit {
-        Some(1) => (d.min, 1),
-        _ => (d.max, -1),
-    };
     let mut lo = 0;
     for (a, &z) in out_z.iter().enumerate() {
         while lo < in_z.len() && in_z[lo] < z + d.min {
@@ -524,19 +544,13 @@ fn merge_column<const UNIT: bool>(out_z: &[i32], o_lo: usize, in_z: &[i32], i_lo
         }
         let s = ((o_lo + a) as u64) << 32;
         let z_hi = z + z_max;
-        for (q, &zi) in in_z.iter().enumerate().skip(lo) {
-            if zi > z_hi {
-                break;
+        let mut q = lo;
+        while q < in_z.len() && in_z[q] <= z_hi {
+            let iz = if UNIT { Some(d.unit_index(in_z[q] - z)) } else { d.lookup(in_z[q] - z) };
+            if let Some(iz) = iz {
+                lists[iz as usize].push(s | (i_lo + q) as u64);
             }
-            let iz = if UNIT {
-                ((zi - z - base) * sign) as u32
-            } else {
-                match d.lookup(zi - z) {
-                    Some(iz) => iz,
-                    None => continue,
-                }
-            };
-            lists[iz as usize].push(s | (i_lo + q) as u64);
+            q += 1;
         }
     }
 }
