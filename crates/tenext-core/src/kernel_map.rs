@@ -593,7 +593,7 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     bounds.dedup();
     let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
     let task = |t: usize, ins: &mut [i32], outs: &mut [i32]| {
-        let mut ranks = RowRanks::default();
+        let mut scratch = PairScratch::default();
         let mut at = 0;
         for k in bounds[t]..bounds[t + 1] {
             let n = len_of(k);
@@ -601,8 +601,8 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
             at += n;
             match source(k) {
                 None => write_centre(input, output, ins, outs),
-                Some((l, false)) => write_pairs::<false>(lists, l, input, output, ins, outs, &mut ranks),
-                Some((l, true)) => write_pairs::<true>(lists, l, input, output, ins, outs, &mut ranks),
+                Some((l, false)) => write_pairs::<false>(lists, l, input, output, ins, outs, &mut scratch),
+                Some((l, true)) => write_pairs::<true>(lists, l, input, output, ins, outs, &mut scratch),
             }
         }
     };
@@ -615,7 +615,7 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
 /// Scratch of [`write_pairs`] when the caller's output rows are not in sorted order: one bit per
 /// caller output row (the rows one offset pairs), and each paired row's input row.
 #[derive(Default)]
-struct RowRanks {
+struct PairScratch {
     bits: Vec<u64>,
     input_of: Vec<i32>,
 }
@@ -663,7 +663,7 @@ fn write_pairs<const SWAP: bool>(
     output: &SortedSet,
     ins: &mut [i32],
     outs: &mut [i32],
-    scratch: &mut RowRanks,
+    scratch: &mut PairScratch,
 ) {
     let Some(perm) = output.perm.as_deref() else {
         let mut at = 0;
@@ -676,7 +676,7 @@ fn write_pairs<const SWAP: bool>(
         }
         return;
     };
-    let RowRanks { bits, input_of } = scratch;
+    let PairScratch { bits, input_of } = scratch;
     bits.clear();
     bits.resize(perm.len().div_ceil(64), 0);
     input_of.resize(perm.len(), 0);
