@@ -253,13 +253,7 @@ pub fn strided_map_from_downsample(fine: &[[i32; 4]], coarse: &[[i32; 4]], inver
         return Err(Error::invalid(format!("inverse[{i}] = {} {why}", inverse[i])));
     }
     let n_offsets = (k * k * k) as usize;
-    let mut offset_ptr = vec![0i64; n_offsets + 1];
-    for &r in &rows {
-        offset_ptr[r as usize + 1] += 1;
-    }
-    for j in 0..n_offsets {
-        offset_ptr[j + 1] += offset_ptr[j];
-    }
+    let offset_ptr = counts_to_ptr(rows.iter().map(|&r| r as usize), n_offsets);
     let mut fill: Vec<usize> = offset_ptr[..n_offsets].iter().map(|&v| v as usize).collect();
     let (mut in_idx, mut out_idx) = (vec![0i32; fine.len()], vec![0i32; fine.len()]);
     for (i, &r) in rows.iter().enumerate() {
@@ -283,6 +277,19 @@ pub fn strided_map_from_downsample(fine: &[[i32; 4]], coarse: &[[i32; 4]], inver
         }
     }
     Ok(KernelMap { offsets: kernel_offsets(kernel_size), in_idx, out_idx, offset_ptr })
+}
+
+/// The start of every group and the end of the last (`n_groups + 1` values) for items in the groups
+/// `groups` names: a counting sort's offsets, as `offset_ptr` holds them.
+pub(crate) fn counts_to_ptr(groups: impl Iterator<Item = usize>, n_groups: usize) -> Vec<i64> {
+    let mut ptr = vec![0i64; n_groups + 1];
+    for g in groups {
+        ptr[g + 1] += 1;
+    }
+    for j in 0..n_groups {
+        ptr[j + 1] += ptr[j];
+    }
+    ptr
 }
 
 /// A coordinate set sorted by key.
@@ -352,9 +359,9 @@ struct AxisDeltas {
     /// `index[delta - min]`: the kernel index (ix / iy / iz) of a delta, `u32::MAX` off the grid.
     index: Vec<u32>,
     kernel_size: u32,
-    /// With a step of +1 or -1 every delta from `min` to `max` is on the grid, and its kernel
-    /// index is `(delta - min)` (step +1) or `(max - delta)` (step -1): `Some(step)`.
-    unit: Option<i32>,
+    /// A step of +1 or -1: every delta from `min` to `max` is on the grid, and its kernel index
+    /// is `(delta - min)` (step +1) or `(max - delta)` (step -1), see [`AxisDeltas::unit_index`].
+    unit: bool,
     /// `(base, sign)` of [`AxisDeltas::unit_index`]: `(min, 1)` or `(max, -1)`.
     unit_base_sign: (i32, i32),
 }
@@ -371,7 +378,7 @@ impl AxisDeltas {
         for (i, &d) in deltas.iter().enumerate() {
             index[(d - min) as usize] = i as u32;
         }
-        let unit = (signed_step.abs() == 1).then_some(signed_step);
+        let unit = signed_step.abs() == 1;
         let unit_base_sign = if signed_step > 0 { (min, 1) } else { (max, -1) };
         AxisDeltas { min, max, index, kernel_size, unit, unit_base_sign }
     }
@@ -447,7 +454,7 @@ fn gather_pairs(input: &Columns, output: &Columns, d: &AxisDeltas, n_offsets: us
                         let first = ((ix * kk + iy) * kk) as usize;
                         let z_max = if dx == 0 && dy == 0 { z_max_same_col } else { d.max };
                         let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
-                        if d.unit.is_some() {
+                        if d.unit {
                             merge_column::<true>(out_z, o_lo, in_z, i_lo, d, z_max, lists);
                         } else {
                             merge_column::<false>(out_z, o_lo, in_z, i_lo, d, z_max, lists);
@@ -492,7 +499,7 @@ fn merge_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets:
         let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(guess)).collect();
         for &(off, first, z_max) in &combos {
             let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
-            if d.unit.is_some() {
+            if d.unit {
                 join_column::<true>(ik, outs, base, off, z_max, d, lists);
             } else {
                 join_column::<false>(ik, outs, base, off, z_max, d, lists);

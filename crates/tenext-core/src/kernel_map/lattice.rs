@@ -8,7 +8,7 @@
 //! parent with one probe of a hash table of the coarse keys needs neither sort of the general
 //! search ([`super::kernel_map_with_params`]), whose result this equals.
 
-use super::{kernel_offsets, KernelMap, KernelMapParams};
+use super::{counts_to_ptr, kernel_offsets, KernelMap, KernelMapParams};
 use crate::error::{Error, Result};
 use crate::key::{pack_unchecked, unpack_key, COORD_MIN};
 use crate::parallel;
@@ -146,15 +146,7 @@ pub(super) fn lattice_map(input: &[[i32; 4]], output: &[[i32; 4]], p: KernelMapP
         None => (NONE, 0),
     });
     let n_offsets = (k * k * k) as usize;
-    let mut offset_ptr = vec![0i64; n_offsets + 1];
-    for &(c, row) in &links {
-        if c != NONE {
-            offset_ptr[row as usize + 1] += 1;
-        }
-    }
-    for j in 0..n_offsets {
-        offset_ptr[j + 1] += offset_ptr[j];
-    }
+    let offset_ptr = counts_to_ptr(links.iter().filter(|l| l.0 != NONE).map(|l| l.1 as usize), n_offsets);
     let total = offset_ptr[n_offsets] as usize;
     let mut cursor: Vec<usize> = offset_ptr[..n_offsets].iter().map(|&v| v as usize).collect();
     let (mut in_idx, mut out_idx) = (vec![0i32; total], vec![0i32; total]);
@@ -171,15 +163,7 @@ pub(super) fn lattice_map(input: &[[i32; 4]], output: &[[i32; 4]], p: KernelMapP
     }
     // outputs are the coarse rows: list each one's fine rows (a counting sort by coarse row), then
     // visit the coarse rows in ascending order
-    let mut first = vec![0u32; coarse.len() + 1];
-    for &(c, _) in &links {
-        if c != NONE {
-            first[c as usize + 1] += 1;
-        }
-    }
-    for j in 0..coarse.len() {
-        first[j + 1] += first[j];
-    }
+    let first = counts_to_ptr(links.iter().filter(|l| l.0 != NONE).map(|l| l.0 as usize), coarse.len());
     let mut fill = first.clone();
     let mut children = vec![0u32; total];
     for (i, &(c, _)) in links.iter().enumerate() {
