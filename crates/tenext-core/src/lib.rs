@@ -45,7 +45,9 @@ mod screen;
 // `parallel::zeroed_chunks` / `zeroed_chunks2` / `zeroed_pieces2` (one shared helper,
 // `zero_fill`) hand each thread its chunk of a new output to zero itself, which saved a separate
 // zeroing pass over every conv and linear output (about 2 ms of a 63 ms forward) and over a
-// kernel map's index arrays.
+// kernel map's index arrays; and `parallel::Team`, which lets pool workers call a step's task
+// closure borrowed from the caller's stack while the caller waits for them (rayon's scopes do the
+// same), so that the caller can work on the step itself.
 #[allow(unsafe_code)]
 mod simd;
 mod sort;

@@ -4,14 +4,15 @@
 //! Every parallel loop of the core goes through the helpers here, which split work into tasks
 //! whose results are combined in task order, so that outputs never depend on the thread count.
 //! With one thread the same code runs sequentially on the caller's thread, without any pool.
+//! With `n` threads the pool has `n - 1` workers and the caller is the `n`-th: it claims tasks of
+//! each step itself instead of sleeping until the pool is done (see `run_tasks`).
 //!
 //! `fork()` copies only the calling thread, so a pool created in the parent has no workers in the
 //! child and would hang forever. The pool remembers the pid that built it; a call from another
 //! process (a forked DataLoader worker) leaks the stale pool and builds a fresh one.
 
-use rayon::prelude::*;
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
@@ -86,8 +87,9 @@ fn current_pool() -> Option<Arc<rayon::ThreadPool>> {
         st.pid = pid;
     }
     if st.pool.is_none() {
+        // the caller of each step is one of its `threads` (see `run_tasks`)
         match rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
+            .num_threads(threads - 1)
             .thread_name(|i| format!("tenext-{i}"))
             .build()
         {
@@ -167,11 +169,96 @@ fn linger(pool: &rayon::ThreadPool) {
     });
 }
 
-/// `pool.install(f)`, then keep the workers lingering for the next call.
-fn install<R: Send>(pool: &rayon::ThreadPool, f: impl FnOnce() -> R + Send) -> R {
-    let out = pool.install(f);
-    linger(pool);
-    out
+/// Runs `task(i)` for every `i in 0..n_tasks`, the calling thread taking part.
+///
+/// The caller does not hand the step to the pool and sleep until it is done (rayon's `install`):
+/// on a virtual machine that sleep and the wake-up after it cost tens of microseconds per step,
+/// and a worker that went to sleep between calls can take a millisecond to wake. Instead the
+/// caller posts one helper job per worker and then claims tasks itself from a shared counter, as
+/// the helpers do when they start; it returns once every task is claimed and no helper is still
+/// running one. A helper that starts late finds nothing left and leaves at once.
+fn run_tasks(n_tasks: usize, task: &(dyn Fn(usize) + Sync)) {
+    let Some(pool) = (n_tasks > 1).then(current_pool).flatten() else {
+        (0..n_tasks).for_each(task);
+        return;
+    };
+    let team = Arc::new(Team::new(n_tasks, task));
+    for _ in 0..pool.current_num_threads().min(n_tasks - 1) {
+        let helper = Arc::clone(&team);
+        pool.spawn(move || helper.help());
+    }
+    team.work();
+    let mut spins = 0u32;
+    while team.active.load(Ordering::SeqCst) != 0 {
+        if spins < 256 {
+            std::hint::spin_loop();
+            spins += 1;
+        } else {
+            std::thread::yield_now();
+        }
+    }
+    linger(&pool);
+    let panic = team.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
+    if let Some(p) = panic {
+        std::panic::resume_unwind(p);
+    }
+}
+
+/// The task of a [`Team`] with its lifetime erased.
+#[derive(Clone, Copy)]
+struct TaskPtr(*const (dyn Fn(usize) + Sync + 'static));
+// SAFETY: the pointee is `Sync` (shared calls from any thread are fine) and [`Team`] only
+// dereferences it while the caller that owns it waits (see `Team::help`).
+#[allow(unsafe_code)]
+unsafe impl Send for TaskPtr {}
+#[allow(unsafe_code)]
+unsafe impl Sync for TaskPtr {}
+
+/// One parallel step of [`run_tasks`]: tasks claimed from a counter by the caller and helpers.
+struct Team {
+    n_tasks: usize,
+    next: AtomicUsize,
+    /// Helpers that may still claim or run a task.
+    active: AtomicUsize,
+    task: TaskPtr,
+    panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+}
+
+impl Team {
+    #[allow(unsafe_code)]
+    fn new(n_tasks: usize, task: &(dyn Fn(usize) + Sync)) -> Team {
+        let ptr: *const (dyn Fn(usize) + Sync + '_) = task;
+        // SAFETY: only the lifetime changes (same fat-pointer layout); the pointer is used only
+        // while `run_tasks`, which borrows `task`, waits (see `help`).
+        let ptr: *const (dyn Fn(usize) + Sync + 'static) = unsafe { std::mem::transmute(ptr) };
+        Team { n_tasks, next: AtomicUsize::new(0), active: AtomicUsize::new(0), task: TaskPtr(ptr), panic: Mutex::new(None) }
+    }
+
+    /// Claims and runs tasks until none is left; a panic is kept for the caller to resume.
+    #[allow(unsafe_code)]
+    fn work(&self) {
+        loop {
+            let i = self.next.fetch_add(1, Ordering::SeqCst);
+            if i >= self.n_tasks {
+                return;
+            }
+            // SAFETY: task `i` was claimed before the counter ran out, so the caller of
+            // `run_tasks` is still inside it: it returns only after its own claim failed and then
+            // `active` read zero, and a helper counts itself active before it claims (`help`).
+            let task = unsafe { &*self.task.0 };
+            if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| task(i))) {
+                self.panic.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(p);
+            }
+        }
+    }
+
+    /// A pool worker's part: counted active (before claiming, so the caller cannot miss it) while
+    /// it works.
+    fn help(&self) {
+        self.active.fetch_add(1, Ordering::SeqCst);
+        self.work();
+        self.active.fetch_sub(1, Ordering::SeqCst);
+    }
 }
 
 /// Runs `task(i)` for `i in 0..n_tasks` and returns the results in task order.
@@ -180,10 +267,9 @@ where
     U: Send,
     F: Fn(usize) -> U + Sync + Send,
 {
-    match (n_tasks > 1).then(current_pool).flatten() {
-        Some(pool) => install(&pool, || (0..n_tasks).into_par_iter().map(&task).collect()),
-        None => (0..n_tasks).map(task).collect(),
-    }
+    let slots: Vec<Mutex<Option<U>>> = (0..n_tasks).map(|_| Mutex::new(None)).collect();
+    run_tasks(n_tasks, &|i| *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(task(i)));
+    slots.into_iter().map(|s| s.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every task ran")).collect()
 }
 
 /// Splits `out` into consecutive chunks of `chunk` items and runs `f(chunk_index, chunk)` on each.
@@ -192,11 +278,7 @@ where
     T: Send,
     F: Fn(usize, &mut [T]) + Sync + Send,
 {
-    let chunk = chunk.max(1);
-    match (out.len() > chunk).then(current_pool).flatten() {
-        Some(pool) => install(&pool, || out.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c))),
-        None => out.chunks_mut(chunk).enumerate().for_each(|(i, c)| f(i, c)),
-    }
+    for_each_owned(out.chunks_mut(chunk.max(1)).collect(), f);
 }
 
 /// Runs `f(i, task)` for every owned task (e.g. disjoint `&mut` pieces of an output).
@@ -205,10 +287,12 @@ where
     T: Send,
     F: Fn(usize, T) + Sync + Send,
 {
-    match (tasks.len() > 1).then(current_pool).flatten() {
-        Some(pool) => install(&pool, || tasks.into_par_iter().enumerate().for_each(|(i, t)| f(i, t))),
-        None => tasks.into_iter().enumerate().for_each(|(i, t)| f(i, t)),
-    }
+    let n = tasks.len();
+    let slots: Vec<Mutex<Option<T>>> = tasks.into_iter().map(|t| Mutex::new(Some(t))).collect();
+    run_tasks(n, &|i| {
+        let t = slots[i].lock().unwrap_or_else(|e| e.into_inner()).take().expect("each task is claimed once");
+        f(i, t)
+    });
 }
 
 /// A new vector of `n` zeros built chunk by chunk: the thread that runs `f(chunk_index, chunk)`
@@ -280,14 +364,10 @@ where
 /// `tenext.tune_allocator`) that is a single-threaded memset on the caller's thread.
 pub(crate) fn zeros(n: usize) -> Vec<f32> {
     const MIN_PARALLEL: usize = 1 << 18;
-    match (n >= MIN_PARALLEL).then(current_pool).flatten() {
-        Some(pool) => {
-            let mut v = Vec::with_capacity(n);
-            install(&pool, || v.par_extend(rayon::iter::repeat_n(0f32, n)));
-            v
-        }
-        None => vec![0f32; n],
+    if n < MIN_PARALLEL || num_threads() <= 1 {
+        return vec![0f32; n];
     }
+    zeroed_chunks(n, chunk_len(n, MIN_PARALLEL / 4), |_, _| {})
 }
 
 /// A chunk size that gives every thread a few tasks (for load balance) but not tiny ones.
@@ -380,6 +460,31 @@ mod tests {
     }
 
     #[test]
+    fn a_panicking_task_reaches_the_caller_after_every_other_task_ran() {
+        set_num_threads(2);
+        for bad in [0usize, 3, 7] {
+            let ran: Vec<AtomicUsize> = (0..8).map(|_| AtomicUsize::new(0)).collect();
+            let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                map_tasks(8, |i| {
+                    ran[i].fetch_add(1, Ordering::SeqCst);
+                    assert_ne!(i, bad, "task {i} fails");
+                    i
+                })
+            }));
+            assert!(got.is_err(), "the panic of task {bad} was lost");
+            assert!(ran.iter().all(|r| r.load(Ordering::SeqCst) == 1), "every task runs exactly once");
+        }
+        assert_eq!(map_tasks(5, |i| i * 2), vec![0, 2, 4, 6, 8], "the pool still works");
+    }
+
+    #[test]
+    fn nested_steps_finish() {
+        set_num_threads(2);
+        let got = map_tasks(4, |i| map_tasks(3, |j| i * 10 + j).iter().sum::<usize>());
+        assert_eq!(got, vec![3, 33, 63, 93]);
+    }
+
+    #[test]
     fn lingering_workers_take_back_to_back_calls_without_nesting() {
         set_num_threads(2);
         set_linger_us(50_000);
@@ -394,3 +499,4 @@ mod tests {
         set_linger_us(DEFAULT_LINGER_US);
     }
 }
+
