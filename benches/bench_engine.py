@@ -31,7 +31,8 @@ import numpy as np
 import tenext
 import torch
 from tenext.data.synthetic import Sensor, generate_scan
-from tenext.sparse.conv import MapTensors, get_conv_backend, sparse_conv
+from tenext.sparse import ops as sparse_ops
+from tenext.sparse.conv import MapTensors, fused_by_default, sparse_conv
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_SCAN = REPO.parent / "shared" / "data" / "real" / "semantickitti" / "seq00_000000_mini-kitti" / "000000.bin"
@@ -258,11 +259,10 @@ def bench_voxelize(scans: dict[str, np.ndarray], reps: int, sp, o3d) -> None:
 def tenext_map_for_conv(in_c: np.ndarray, out_c: np.ndarray, k: int) -> MapTensors:
     """Everything the conv consumes, from coordinates: the map, its torch conversion and, when the
     fused kernels are in use, their plan (so the map time includes every transformation)."""
+    if fused_by_default():  # as `CoordinateManager` builds a map for the fused kernels
+        return MapTensors.from_plan(*sparse_ops.kernel_map_plan(in_c, out_c, k), n_out=out_c.shape[0])
     km = tenext.ops.kernel_map(in_c, out_c, k)
-    m = MapTensors.from_map(km, n_out=out_c.shape[0], n_in=in_c.shape[0])
-    if get_conv_backend() != "torch":
-        m.plan(in_c.shape[0])
-    return m
+    return MapTensors.from_map(km, n_out=out_c.shape[0], n_in=in_c.shape[0])
 
 
 def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:

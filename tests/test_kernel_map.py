@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tenext import ops
+from tenext.sparse import ops as sparse_ops
 
 KERNELS = [1, 2, 3, 5, 7]
 STRIDES = [1, 2, 4]
@@ -72,6 +73,28 @@ def test_transposed_matches_brute_force(make_coords, k, ts, dil, batches):
     offsets, pairs = _brute.kernel_map(coarse, fine, k, ts, dil, transposed=True)
     _brute.assert_map_equal(km, offsets, pairs)
     assert len(km) > 0
+
+
+@pytest.mark.parametrize("kind", ["submanifold", "strided", "transposed"])
+@pytest.mark.parametrize("k", [2, 3, 7])
+def test_map_built_with_its_plan_holds_the_brute_force_pairs(make_coords, k, kind):
+    """`kernel_map_plan` hands the map's pairs to the plan: they come back equal to the reference."""
+    fine = make_coords(_case_seed(k, 3), _n_per_batch(k), batches=2, extent=5, tensor_stride=2)
+    coarse, _ = ops.downsample(fine, 2, tensor_stride=2)
+    coarse = np.ascontiguousarray(coarse[np.random.default_rng(k).permutation(len(coarse))])
+    a, b, transposed = {"submanifold": (fine, fine, False), "strided": (fine, coarse, False),
+                        "transposed": (coarse, fine, True)}[kind]
+    ptr, plan = sparse_ops.kernel_map_plan(a, b, k, tensor_stride=2, transposed=transposed)
+    offsets, pairs = _brute.kernel_map(a, b, k, 2, 1, transposed=transposed)
+    in_idx, out_idx = plan.pairs()
+    assert in_idx.dtype == out_idx.dtype == np.int32 and ptr.dtype == np.int64
+    assert ptr.tolist() == [0, *itertools.accumulate(len(p) for p in pairs)]
+    assert in_idx.tolist() == [i for p in pairs for i, _ in p] and out_idx.tolist() == [o for p in pairs for _, o in p]
+    assert (plan.n_in, plan.n_out, plan.n_offsets, plan.n_pairs) == (len(a), len(b), len(offsets), len(in_idx))
+    assert len(in_idx) > 0
+    dup = np.ascontiguousarray(np.concatenate([a, a[:1]]))
+    with pytest.raises(ValueError, match="duplicate"):
+        sparse_ops.kernel_map_plan(dup, b, k, tensor_stride=2, transposed=transposed)
 
 
 @pytest.mark.parametrize("k", KERNELS)

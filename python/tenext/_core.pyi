@@ -53,6 +53,15 @@ def kernel_map(
     dilation: int = 1,
     transposed: bool = False,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
+def kernel_map_plan(
+    in_coords: npt.NDArray[np.int32],
+    out_coords: npt.NDArray[np.int32],
+    kernel_size: int,
+    *,
+    tensor_stride: int = 1,
+    dilation: int = 1,
+    transposed: bool = False,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64], ConvPlan]: ...
 def strided_map_from_downsample(
     fine: npt.NDArray[np.int32],
     coarse: npt.NDArray[np.int32],
@@ -112,6 +121,7 @@ class ConvPlan:
         n_out: int,
     ) -> ConvPlan: ...
     def sub_kernel(self, rows: list[int]) -> ConvPlan: ...
+    def pairs(self) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]]: ...
     @property
     def n_in(self) -> int: ...
     @property

@@ -14,6 +14,7 @@
 //! `(N_out, C_out)`, all row-major `f32`.
 
 use crate::error::{check_matrix_len, Error, Result};
+use crate::kernel_map::KernelMap;
 use crate::parallel;
 use crate::dense::RowNorm;
 use crate::simd::{self, Isa};
@@ -90,12 +91,39 @@ fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
         }
         *b = (lo, hi);
     });
+    check_bounds(idx, &bounds, n, what)?;
+    Ok(out)
+}
+
+/// `idx` as rows (in place: the vector is reused) after the same check as [`check_rows`].
+fn into_rows(idx: Vec<i32>, n: usize, what: &str) -> Result<Vec<u32>> {
+    let chunk = parallel::chunk_len(idx.len(), 1 << 16);
+    let bounds = parallel::map_tasks(idx.len().div_ceil(chunk.max(1)), |c| {
+        idx[c * chunk..((c + 1) * chunk).min(idx.len())].iter().fold((i32::MAX, i32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+    });
+    check_bounds(&idx, &bounds, n, what)?;
+    Ok(reinterpret_rows(idx))
+}
+
+/// The same vector read as `u32` (every value was just checked to be `>= 0`), without the pass
+/// `into_iter().map(|v| v as u32).collect()` makes over it (1.4 ms for a 7^3 map's two arrays).
+#[allow(unsafe_code)]
+fn reinterpret_rows(idx: Vec<i32>) -> Vec<u32> {
+    let mut idx = std::mem::ManuallyDrop::new(idx);
+    // SAFETY: `i32` and `u32` have the same size and alignment and every bit pattern is valid for
+    // both, so the allocation (pointer, length, capacity, layout) is a valid `Vec<u32>`; the
+    // `ManuallyDrop` keeps the original from freeing it.
+    unsafe { Vec::from_raw_parts(idx.as_mut_ptr().cast::<u32>(), idx.len(), idx.capacity()) }
+}
+
+/// The error for the first index of `idx` outside `0..n`, if the per-chunk `(min, max)` say there is one.
+fn check_bounds(idx: &[i32], bounds: &[(i32, i32)], n: usize, what: &str) -> Result<()> {
     let (lo, hi) = bounds.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
     if !idx.is_empty() && (lo < 0 || hi as i64 >= n as i64) {
         let bad = idx.iter().copied().find(|&v| v < 0 || v as i64 >= n as i64).unwrap_or(hi);
         return Err(Error::IndexOutOfBounds { what: what.into(), index: bad as i64, len: n });
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Whether every offset's destinations strictly ascend (offsets in parallel; the comparisons
@@ -247,6 +275,22 @@ impl Blocked {
     }
 }
 
+/// Checks what [`ConvPlan::new`] checks besides the rows themselves; returns `offset_ptr` as `usize`.
+fn check_plan_args(n_src: usize, n_dst: usize, offset_ptr: &[i64], n_in: usize, n_out: usize) -> Result<Vec<usize>> {
+    if n_src != n_dst {
+        return Err(Error::invalid(format!("in_idx has {n_src} pairs but out_idx has {n_dst}")));
+    }
+    if n_in > u32::MAX as usize || n_out > u32::MAX as usize {
+        return Err(Error::TooLarge("more than 2^32 rows".into()));
+    }
+    let p = n_src as i64;
+    let ok = !offset_ptr.is_empty() && offset_ptr[0] == 0 && *offset_ptr.last().unwrap_or(&-1) == p && offset_ptr.windows(2).all(|w| w[0] <= w[1]);
+    if !ok {
+        return Err(Error::invalid(format!("offset_ptr must rise from 0 to the number of pairs ({p})")));
+    }
+    Ok(offset_ptr.iter().map(|&v| v as usize).collect())
+}
+
 impl ConvPlan {
     /// Prepares a kernel map (`in_idx`, `out_idx`, `offset_ptr` as in [`crate::KernelMap`]) between
     /// `n_in` input rows and `n_out` output rows.
@@ -264,25 +308,47 @@ impl ConvPlan {
     /// assert_eq!(plan.forward(&[1.0, 2.0], &w, 1, 1).unwrap(), vec![1.0, 12.0]);
     /// ```
     pub fn new(in_idx: &[i32], out_idx: &[i32], offset_ptr: &[i64], n_in: usize, n_out: usize) -> Result<ConvPlan> {
-        if in_idx.len() != out_idx.len() {
-            return Err(Error::invalid(format!("in_idx has {} pairs but out_idx has {}", in_idx.len(), out_idx.len())));
-        }
-        if n_in > u32::MAX as usize || n_out > u32::MAX as usize {
-            return Err(Error::TooLarge("more than 2^32 rows".into()));
-        }
-        let p = in_idx.len() as i64;
-        let ok = !offset_ptr.is_empty()
-            && offset_ptr[0] == 0
-            && *offset_ptr.last().unwrap_or(&-1) == p
-            && offset_ptr.windows(2).all(|w| w[0] <= w[1]);
-        if !ok {
-            return Err(Error::invalid(format!("offset_ptr must rise from 0 to the number of pairs ({p})")));
-        }
-        let offset_ptr: Vec<usize> = offset_ptr.iter().map(|&v| v as usize).collect();
+        let offset_ptr = check_plan_args(in_idx.len(), out_idx.len(), offset_ptr, n_in, n_out)?;
         let src = check_rows(in_idx, n_in, "in_idx")?;
         let dst = check_rows(out_idx, n_out, "out_idx")?;
+        Self::from_rows(src, dst, offset_ptr, n_in, n_out)
+    }
+
+    /// [`new`](Self::new) on a map that is no longer needed: its pair arrays become the plan's
+    /// without a copy (the same checks run; a map from [`crate::kernel_map`] between `n_in` and
+    /// `n_out` rows always passes them). [`pairs`](Self::pairs) gives them back.
+    ///
+    /// ```
+    /// use tenext_core::{kernel_map, ConvPlan};
+    /// let c = [[0, 0, 0, 0], [0, 0, 0, 1]];
+    /// let map = kernel_map(&c, &c, 3).unwrap();
+    /// let (ins, outs): (Vec<u32>, Vec<u32>) = (map.in_idx.iter().map(|&i| i as u32).collect(), map.out_idx.iter().map(|&o| o as u32).collect());
+    /// let plan = ConvPlan::from_map(map, 2, 2).unwrap();
+    /// assert_eq!(plan.pairs(), (&ins[..], &outs[..]));
+    /// assert_eq!(plan.forward(&[1.0, 2.0], &[1.0; 27], 1, 1).unwrap(), vec![3.0, 3.0]);
+    /// ```
+    pub fn from_map(map: KernelMap, n_in: usize, n_out: usize) -> Result<ConvPlan> {
+        let KernelMap { in_idx, out_idx, offset_ptr, .. } = map;
+        let offset_ptr = check_plan_args(in_idx.len(), out_idx.len(), &offset_ptr, n_in, n_out)?;
+        let src = into_rows(in_idx, n_in, "in_idx")?;
+        let dst = into_rows(out_idx, n_out, "out_idx")?;
+        Self::from_rows(src, dst, offset_ptr, n_in, n_out)
+    }
+
+    fn from_rows(src: Vec<u32>, dst: Vec<u32>, offset_ptr: Vec<usize>, n_in: usize, n_out: usize) -> Result<ConvPlan> {
         let fwd = Blocked::build(src, dst, &offset_ptr, n_out, "output")?;
         Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
+    }
+
+    /// Input and output row of every pair, grouped by offset and ascending by output row within
+    /// each (a map's own order).
+    pub fn pairs(&self) -> (&[u32], &[u32]) {
+        (&self.fwd.src, &self.fwd.dst)
+    }
+
+    /// The pointer array of [`pairs`](Self::pairs): offset `k` holds pairs `offset_ptr[k]..offset_ptr[k + 1]`.
+    pub fn offset_ptr(&self) -> &[usize] {
+        &self.offset_ptr
     }
 
     /// The plan of the map made of offsets `rows[0], rows[1], ...` of this one (new weight row `j`
@@ -743,5 +809,31 @@ mod tests {
         let empty = ConvPlan::new(&[], &[], &[0, 0], 3, 2).unwrap();
         assert_eq!(empty.forward(&[1.0; 6], &[1.0; 4], 2, 2).unwrap(), vec![0.0; 4]);
         assert_eq!(empty.backward_weight(&[1.0; 6], &[1.0; 4], 2, 2).unwrap(), vec![0.0; 4]);
+    }
+
+    #[test]
+    fn a_plan_from_a_map_equals_the_plan_of_its_copied_pairs() {
+        let mut rng = Lcg::new(17);
+        for case in [scan_case(3), scan_case(7), strided_case()] {
+            let copied = ConvPlan::new(&case.in_idx, &case.out_idx, &case.ptr, case.n_in, case.n_out).unwrap();
+            let map = KernelMap { offsets: vec![], in_idx: case.in_idx.clone(), out_idx: case.out_idx.clone(), offset_ptr: case.ptr.clone() };
+            let owned = ConvPlan::from_map(map, case.n_in, case.n_out).unwrap();
+            let as_rows = |v: &[i32]| v.iter().map(|&i| i as u32).collect::<Vec<u32>>();
+            assert_eq!(owned.pairs(), (&as_rows(&case.in_idx)[..], &as_rows(&case.out_idx)[..]));
+            assert_eq!(owned.offset_ptr(), case.ptr.iter().map(|&p| p as usize).collect::<Vec<_>>());
+            let k = case.ptr.len() - 1;
+            let (x, w) = (rand_vec(&mut rng, case.n_in * 8), rand_vec(&mut rng, k * 8 * 16));
+            assert_eq!(owned.forward(&x, &w, 8, 16).unwrap(), copied.forward(&x, &w, 8, 16).unwrap());
+        }
+    }
+
+    #[test]
+    fn a_map_that_does_not_fit_its_rows_is_an_error() {
+        let map = |i: Vec<i32>, o: Vec<i32>, p: Vec<i64>| KernelMap { offsets: vec![], in_idx: i, out_idx: o, offset_ptr: p };
+        assert!(matches!(ConvPlan::from_map(map(vec![0, 2], vec![0, 0], vec![0, 1, 2]), 2, 1), Err(Error::IndexOutOfBounds { index: 2, .. })));
+        assert!(matches!(ConvPlan::from_map(map(vec![0, 1], vec![0, -1], vec![0, 1, 2]), 2, 1), Err(Error::IndexOutOfBounds { index: -1, .. })));
+        assert!(matches!(ConvPlan::from_map(map(vec![0, 1], vec![0, 0], vec![0, 2]), 2, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(ConvPlan::from_map(map(vec![0], vec![0, 0], vec![0, 1]), 2, 1), Err(Error::InvalidArgument(_))));
+        assert!(matches!(ConvPlan::from_map(map(vec![0], vec![0], vec![0, 2]), 2, 1), Err(Error::InvalidArgument(_))));
     }
 }

@@ -47,7 +47,8 @@ mod screen;
 // zeroing pass over every conv and linear output (about 2 ms of a 63 ms forward) and over a
 // kernel map's index arrays; and `parallel::Team`, which lets pool workers call a step's task
 // closure borrowed from the caller's stack while the caller waits for them (rayon's scopes do the
-// same), so that the caller can work on the step itself.
+// same), so that the caller can work on the step itself; and `conv::reinterpret_rows`, which
+// reads a kernel map's checked `i32` rows as the plan's `u32` without a copy.
 #[allow(unsafe_code)]
 mod simd;
 mod sort;

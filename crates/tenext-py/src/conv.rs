@@ -1,16 +1,22 @@
 //! Bindings of the fused sparse convolution: a `ConvPlan` built once per kernel map, whose methods
 //! convert, release the GIL, call core, and convert back.
 
-use numpy::PyArrayDyn;
+use numpy::{PyArray1, PyArrayDyn};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::convert::{extract_1d, extract_2d, extract_3d, matrix, slice, vec_to_numpy_shaped, weight_3d};
+use crate::convert::{extract_1d, extract_2d, extract_3d, matrix, slice, vec_to_numpy, vec_to_numpy_shaped, weight_3d};
 use crate::error::{core, PyResult};
 
 #[pyclass(name = "ConvPlan", frozen)]
 pub struct PyConvPlan {
     inner: tenext_core::ConvPlan,
+}
+
+impl From<tenext_core::ConvPlan> for PyConvPlan {
+    fn from(inner: tenext_core::ConvPlan) -> Self {
+        PyConvPlan { inner }
+    }
 }
 
 fn shape_mismatch(what: &str, got: &[usize], want: &str) -> PyErr {
@@ -28,6 +34,15 @@ impl PyConvPlan {
         let (a, b, c) = (slice(&a, "in_idx")?, slice(&b, "out_idx")?, slice(&c, "offset_ptr")?);
         let inner = core(py.detach(|| tenext_core::ConvPlan::new(a, b, c, n_in, n_out)))?;
         Ok(PyConvPlan { inner })
+    }
+
+    /// `(in_idx, out_idx)`: new int32 arrays of every pair's rows, grouped by offset, ascending by
+    /// output row within each (the map's own order).
+    fn pairs<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i32>>) {
+        let (src, dst) = self.inner.pairs();
+        let rows = |v: &[u32]| -> Vec<i32> { v.iter().map(|&r| r as i32).collect() };
+        let (a, b) = py.detach(|| (rows(src), rows(dst)));
+        (vec_to_numpy(py, a), vec_to_numpy(py, b))
     }
 
     /// The plan of the map made of these offsets of this one (strictly increasing), without a rebuild.

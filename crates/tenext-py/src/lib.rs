@@ -13,7 +13,7 @@ use pyo3::prelude::*;
 #[pymodule]
 mod _core {
     #[pymodule_export]
-    use crate::ops::{downsample, kernel_map, kernel_offsets, screen_points, strided_map_from_downsample, voxelize};
+    use crate::ops::{downsample, kernel_map, kernel_map_plan, kernel_offsets, screen_points, strided_map_from_downsample, voxelize};
     #[pymodule_export]
     use crate::conv::PyConvPlan;
     #[pymodule_export]

@@ -4,6 +4,7 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 
 use crate::convert::{extract_1d, extract_2d, matrix, rows, rows_to_numpy, slice, vec_to_numpy};
+use crate::conv::PyConvPlan;
 use crate::error::{core, PyResult};
 use tenext_core::{KernelMapParams, VoxelizeParams};
 
@@ -48,6 +49,24 @@ pub fn voxelize<'py>(
 
 type MapOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i32>>, Bound<'py, PyArray1<i64>>);
 
+/// Reads the two coordinate arrays (one that is passed twice only once) and runs `f` on them with
+/// the GIL released.
+fn on_coords<R: Send>(
+    py: Python<'_>,
+    in_coords: &Bound<'_, PyAny>,
+    out_coords: &Bound<'_, PyAny>,
+    f: impl FnOnce(&[[i32; 4]], &[[i32; 4]]) -> tenext_core::Result<R> + Send,
+) -> PyResult<R> {
+    let a = extract_2d::<i32>(in_coords, "in_coords", "int32 (N, 4)")?;
+    let ia = rows::<i32, 4>(&a, "in_coords", "int32")?;
+    if in_coords.is(out_coords) {
+        return core(py.detach(|| f(ia, ia)));
+    }
+    let b = extract_2d::<i32>(out_coords, "out_coords", "int32 (N, 4)")?;
+    let ob = rows::<i32, 4>(&b, "out_coords", "int32")?;
+    core(py.detach(|| f(ia, ob)))
+}
+
 #[pyfunction]
 #[pyo3(signature = (in_coords, out_coords, kernel_size, *, tensor_stride = 1, dilation = 1, transposed = false))]
 pub fn kernel_map<'py>(
@@ -59,18 +78,34 @@ pub fn kernel_map<'py>(
     dilation: i32,
     transposed: bool,
 ) -> PyResult<MapOut<'py>> {
-    let same = in_coords.is(out_coords);
-    let a = extract_2d::<i32>(in_coords, "in_coords", "int32 (N, 4)")?;
-    let ia = rows::<i32, 4>(&a, "in_coords", "int32")?;
     let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
-    let m = if same {
-        core(py.detach(|| tenext_core::kernel_map_with_params(ia, ia, params)))?
-    } else {
-        let b = extract_2d::<i32>(out_coords, "out_coords", "int32 (N, 4)")?;
-        let ob = rows::<i32, 4>(&b, "out_coords", "int32")?;
-        core(py.detach(|| tenext_core::kernel_map_with_params(ia, ob, params)))?
-    };
+    let m = on_coords(py, in_coords, out_coords, |a, b| tenext_core::kernel_map_with_params(a, b, params))?;
     Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
+}
+
+type MapPlanOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>, PyConvPlan);
+
+/// `kernel_map` and the fused kernels' plan of it in one call: `(offsets, offset_ptr, plan)`. The
+/// map's pair arrays become the plan's without a copy (`ConvPlan.pairs()` copies them out when
+/// something needs them), which the convolution layers use when they run on the fused kernels.
+#[pyfunction]
+#[pyo3(signature = (in_coords, out_coords, kernel_size, *, tensor_stride = 1, dilation = 1, transposed = false))]
+pub fn kernel_map_plan<'py>(
+    py: Python<'py>,
+    in_coords: &Bound<'py, PyAny>,
+    out_coords: &Bound<'py, PyAny>,
+    kernel_size: u32,
+    tensor_stride: i32,
+    dilation: i32,
+    transposed: bool,
+) -> PyResult<MapPlanOut<'py>> {
+    let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
+    let (offsets, offset_ptr, plan) = on_coords(py, in_coords, out_coords, |a, b| {
+        let mut map = tenext_core::kernel_map_with_params(a, b, params)?;
+        let (offsets, offset_ptr) = (std::mem::take(&mut map.offsets), map.offset_ptr.clone());
+        Ok((offsets, offset_ptr, tenext_core::ConvPlan::from_map(map, a.len(), b.len())?))
+    })?;
+    Ok((rows_to_numpy(py, offsets)?, vec_to_numpy(py, offset_ptr), PyConvPlan::from(plan)))
 }
 
 /// The `kernel_size == stride` (even) strided map read off a downsample's fine-to-coarse map.

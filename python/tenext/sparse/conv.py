@@ -35,7 +35,7 @@ from tenext.sparse import ops as _ops
 from tenext.sparse._timing import timed_map_build
 from tenext.sparse.ops import KernelMap, indices_to_torch
 
-__all__ = ["MapTensors", "get_conv_backend", "set_conv_backend", "sparse_conv"]
+__all__ = ["MapTensors", "fused_by_default", "get_conv_backend", "set_conv_backend", "sparse_conv"]
 
 _BACKENDS = ("auto", "torch", "fused")
 _backend_override: str | None = None
@@ -120,6 +120,16 @@ class MapTensors:
         ptr = [int(v) for v in kmap.offset_ptr]
         active = [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
         return cls(kmap.in_idx, kmap.out_idx, ptr, n_out, active, n_in)
+
+    @classmethod
+    def from_plan(cls, offset_ptr: np.ndarray, plan: _core.ConvPlan, n_out: int) -> MapTensors:
+        """Wrap a map built with its plan (`ops.kernel_map_plan`).
+
+        The pairs are copied out of the plan only if something off the fused path asks for them.
+        """
+        ptr = [int(v) for v in offset_ptr]
+        active = [(k, ptr[k], ptr[k + 1]) for k in range(len(ptr) - 1) if ptr[k + 1] > ptr[k]]
+        return cls(None, None, ptr, n_out, active, plan.n_in, _plan=plan, _pairs_fn=plan.pairs)
 
     def _indices(self) -> tuple[torch.Tensor, torch.Tensor]:
         if self._torch_idx is None:  # inference on the fused path never needs these (2 x 8 B per pair)
@@ -241,10 +251,18 @@ class _FusedConv(torch.autograd.Function):
 
 
 def _use_fused(feats: torch.Tensor, weight: torch.Tensor) -> bool:
-    backend = get_conv_backend()
-    if backend == "torch" or feats.dtype != torch.float32 or feats.device.type != "cpu" or weight.device.type != "cpu":
+    if feats.dtype != torch.float32 or feats.device.type != "cpu" or weight.device.type != "cpu":
         return False
-    return backend == "fused" or _FUSED_VECTORIZED
+    return fused_by_default()
+
+
+def fused_by_default() -> bool:
+    """Whether float32 CPU convolutions take the fused kernels under the backend setting in force.
+
+    A new map is then best built with its plan (`MapTensors.from_plan`).
+    """
+    backend = get_conv_backend()
+    return backend == "fused" or (backend == "auto" and _FUSED_VECTORIZED)
 
 
 def sparse_conv(feats: torch.Tensor, weight: torch.Tensor, m: MapTensors) -> torch.Tensor:

@@ -20,7 +20,7 @@ import torch
 
 from tenext.sparse import ops
 from tenext.sparse._timing import timed_map_build
-from tenext.sparse.conv import MapTensors
+from tenext.sparse.conv import MapTensors, fused_by_default
 
 __all__ = ["CoordinateManager"]
 
@@ -118,11 +118,13 @@ class CoordinateManager:
                     m = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
                 else:
                     unit = out_stride if transposed else in_stride
-                    km = ops.kernel_map(
-                        a, a if in_stride == out_stride else b, kernel_size, tensor_stride=unit, dilation=dilation,
-                        transposed=transposed,
-                    )
-                    m = MapTensors.from_map(km, n_out=b.shape[0], n_in=a.shape[0])
+                    args = (a, a if in_stride == out_stride else b, kernel_size)
+                    opts = {"tensor_stride": unit, "dilation": dilation, "transposed": transposed}
+                    if fused_by_default():
+                        # the plan takes the map's pairs over (no copy, no second check)
+                        m = MapTensors.from_plan(*ops.kernel_map_plan(*args, **opts), n_out=b.shape[0])
+                    else:
+                        m = MapTensors.from_map(ops.kernel_map(*args, **opts), n_out=b.shape[0], n_in=a.shape[0])
             self._maps[key] = m
         return m
 

@@ -22,6 +22,7 @@ __all__ = [
     "KernelMap",
     "downsample",
     "kernel_map",
+    "kernel_map_plan",
     "kernel_offsets",
     "strided_map_from_downsample",
     "voxelize",
@@ -238,6 +239,29 @@ def kernel_map(
         a, b, int(kernel_size), tensor_stride=int(tensor_stride), dilation=int(dilation), transposed=bool(transposed)
     )
     return KernelMap(offsets=offsets, in_idx=in_idx, out_idx=out_idx, offset_ptr=ptr)
+
+
+def kernel_map_plan(
+    in_coords: np.ndarray | torch.Tensor,
+    out_coords: np.ndarray | torch.Tensor,
+    kernel_size: int,
+    *,
+    tensor_stride: int = 1,
+    dilation: int = 1,
+    transposed: bool = False,
+) -> tuple[np.ndarray, _core.ConvPlan]:
+    """`kernel_map` and the fused kernels' `conv_plan` of it in one core call: ``(offset_ptr, plan)``.
+
+    The map's pair arrays become the plan's without a copy or a second check (``plan.pairs()``
+    gives int32 copies back), which is what a conv on the fused kernels needs; arguments and errors
+    as in `kernel_map`.
+    """
+    a = coords_to_numpy(in_coords, "in_coords")
+    b = a if out_coords is in_coords else coords_to_numpy(out_coords, "out_coords")
+    _, ptr, plan = _core.kernel_map_plan(
+        a, b, int(kernel_size), tensor_stride=int(tensor_stride), dilation=int(dilation), transposed=bool(transposed)
+    )
+    return ptr, plan
 
 
 def strided_map_from_downsample(fine: np.ndarray, coarse: np.ndarray, inverse: np.ndarray, kernel_size: int, *,
