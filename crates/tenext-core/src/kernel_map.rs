@@ -23,7 +23,7 @@
 use crate::error::{Error, Result};
 use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
 use crate::parallel;
-use crate::sort::argsort;
+use crate::sort::{argsort_coords, FieldRange};
 
 mod lattice;
 
@@ -303,18 +303,27 @@ struct SortedSet {
 impl SortedSet {
     /// The sorted set. Sorted input (a voxelize or downsample result, or a coarser set of the
     /// encoder) is detected and not sorted again.
+    ///
+    /// One pass over the rows finds whether they ascend (signed lexicographic order is key order)
+    /// and each field's range, from which unsorted rows go straight into the sort's words.
     fn new(coords: &[[i32; 4]]) -> Self {
-        let keys = pack_all(coords);
-        let sorted_already = parallel::map_tasks(keys.len().div_ceil(1 << 15), |t| {
-            let piece = &keys[t << 15..((t + 1) << 15).min(keys.len())];
-            piece.windows(2).all(|w| w[0] <= w[1]) && (t == 0 || keys[(t << 15) - 1] <= piece[0])
+        const PIECE: usize = 1 << 15;
+        let pieces = parallel::map_tasks(coords.len().div_ceil(PIECE), |t| {
+            let piece = &coords[t * PIECE..((t + 1) * PIECE).min(coords.len())];
+            let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * PIECE - 1] <= piece[0]);
+            let (lo, hi) = piece.iter().fold(([i32::MAX; 4], [i32::MIN; 4]), |(lo, hi), c| {
+                (std::array::from_fn(|f| lo[f].min(c[f])), std::array::from_fn(|f| hi[f].max(c[f])))
+            });
+            (ascending, lo, hi)
         });
-        if sorted_already.iter().all(|&b| b) {
-            SortedSet { perm: None, keys }
-        } else {
-            let s = argsort(&keys);
-            SortedSet { perm: Some(s.perm), keys: s.keys }
+        if pieces.iter().all(|p| p.0) {
+            return SortedSet { perm: None, keys: pack_all(coords) };
         }
+        let (lo, hi) = pieces.iter().fold(([i32::MAX; 4], [i32::MIN; 4]), |(lo, hi), p| {
+            (std::array::from_fn(|f| lo[f].min(p.1[f])), std::array::from_fn(|f| hi[f].max(p.2[f])))
+        });
+        let s = argsort_coords(coords, &FieldRange::of_coords(lo, hi));
+        SortedSet { perm: Some(s.perm), keys: s.keys }
     }
     #[inline]
     fn row(&self, sorted_pos: usize) -> i32 {

@@ -51,6 +51,12 @@ impl FieldRange {
     pub fn merge(self, o: FieldRange) -> FieldRange {
         FieldRange { min: std::array::from_fn(|f| self.min[f].min(o.min[f])), max: std::array::from_fn(|f| self.max[f].max(o.max[f])) }
     }
+    /// The range of the keys of coordinate rows (non-empty, checked with [`crate::check_coords`]),
+    /// read off the rows' per-field minima and maxima.
+    pub fn of_coords(lo: [i32; 4], hi: [i32; 4]) -> FieldRange {
+        let bias = |f: usize| if f == 0 { 0 } else { 1i64 << (AXIS_BITS - 1) };
+        FieldRange { min: std::array::from_fn(|f| (lo[f] as i64 + bias(f)) as u64), max: std::array::from_fn(|f| (hi[f] as i64 + bias(f)) as u64) }
+    }
     /// The range of `keys` (non-empty), in parallel.
     pub fn of_keys(keys: &[u64]) -> FieldRange {
         let ranges = parallel::task_ranges(keys.len(), MIN_TASK);
@@ -105,6 +111,15 @@ impl DenseLayout {
         let mut d = 0;
         for f in 0..4 {
             d |= (((key >> FIELD_SHIFT[f]) & FIELD_MASK[f]) - self.min[f]) << self.shift[f];
+        }
+        d
+    }
+    /// Dense key of the coordinate row `c` (which must lie in the range).
+    #[inline]
+    pub fn dense_of_coords(&self, c: [i32; 4]) -> u64 {
+        let mut d = 0;
+        for f in 0..4 {
+            d |= ((c[f] as i64 - self.coord_min[f]) as u64) << self.shift[f];
         }
         d
     }
@@ -291,14 +306,20 @@ type Words = (Vec<AtomicU64>, WordPlan, DenseLayout, Vec<Range<usize>>, Vec<Hist
 
 fn build_words(keys: &[u64]) -> Option<Words> {
     let layout = DenseLayout::new(&FieldRange::of_keys(keys));
-    let plan = WordPlan::new(keys.len(), layout.bits)?;
-    let words = word_buffer(keys.len());
-    let ranges = sort_ranges(keys.len());
+    words_of(keys.len(), layout, |i| layout.dense(keys[i]))
+}
+
+/// The words of `n` elements whose dense keys `dense(i)` fit `layout`, and the first digit's
+/// histograms per task of [`sort_ranges`]; `None` when key and index do not fit one word.
+fn words_of(n: usize, layout: DenseLayout, dense: impl Fn(usize) -> u64 + Sync) -> Option<Words> {
+    let plan = WordPlan::new(n, layout.bits)?;
+    let words = word_buffer(n);
+    let ranges = sort_ranges(n);
     let digit = plan.digit(0);
     let hist = parallel::map_tasks(ranges.len(), |t| {
         let mut h: Hist = new_hist();
         for i in ranges[t].clone() {
-            let w = plan.word(layout.dense(keys[i]), i);
+            let w = plan.word(dense(i), i);
             words[i].store(w, Relaxed);
             h[WordPlan::bucket(w, digit)] += 1;
         }
@@ -309,11 +330,26 @@ fn build_words(keys: &[u64]) -> Option<Words> {
 
 /// Sorts coordinate keys (at most `u32::MAX` of them), stable.
 pub(crate) fn argsort(keys: &[u64]) -> Sorted {
-    let n = keys.len();
-    debug_assert!(n <= u32::MAX as usize);
-    let Some((words, plan, layout, ranges, hist)) = build_words(keys).filter(|_| n >= 64) else {
-        return comparison_argsort(keys);
-    };
+    match build_words(keys).filter(|_| keys.len() >= 64) {
+        Some(words) => sorted_of_words(words),
+        None => comparison_argsort(keys),
+    }
+}
+
+/// [`argsort`] of the keys of coordinate rows (checked with [`crate::check_coords`]) whose fields
+/// span `range` ([`FieldRange::of_coords`]): the words are made from the rows, without packing
+/// every row into a key and taking the keys' range first (two passes of a small map's sort).
+pub(crate) fn argsort_coords(coords: &[[i32; 4]], range: &FieldRange) -> Sorted {
+    let layout = DenseLayout::new(range);
+    match words_of(coords.len(), layout, |i| layout.dense_of_coords(coords[i])).filter(|_| coords.len() >= 64) {
+        Some(words) => sorted_of_words(words),
+        None => argsort(&crate::key::pack_all(coords)),
+    }
+}
+
+/// Sorts the words and reads keys and permutation off them.
+fn sorted_of_words((words, plan, layout, ranges, hist): Words) -> Sorted {
+    let n = words.len();
     let (sorted, _) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
     let mut out = Sorted { keys: vec![0; n], perm: vec![0; n] };
     let chunk = parallel::chunk_len(n, MIN_TASK);
@@ -424,6 +460,24 @@ mod tests {
         let u = unique(keys);
         let b = unique_of_sorted(&comparison_argsort(keys));
         assert_eq!((u.keys, u.inverse, u.counts), (b.keys, b.inverse, b.counts));
+    }
+
+    #[test]
+    fn coordinate_rows_sort_as_their_keys() {
+        let mut rng = crate::test_utils::Lcg::new(21);
+        for (n, span, batches) in [(1usize, 3u32, 1u32), (40, 5, 2), (5000, 200, 3), (70_000, 4000, 2), (3000, 1 << 17, 1)] {
+            let c: Vec<[i32; 4]> = (0..n)
+                .map(|_| [(rng.next() % batches) as i32, (rng.next() % span) as i32 - span as i32 / 2, (rng.next() % span) as i32, -((rng.next() % 7) as i32)])
+                .collect();
+            let (lo, hi) = c.iter().fold(([i32::MAX; 4], [i32::MIN; 4]), |(lo, hi), r| (std::array::from_fn(|f| lo[f].min(r[f])), std::array::from_fn(|f| hi[f].max(r[f]))));
+            for t in [1, 2] {
+                crate::set_num_threads(t);
+                let got = argsort_coords(&c, &FieldRange::of_coords(lo, hi));
+                let want = argsort(&crate::key::pack_all(&c));
+                assert_eq!((got.keys, got.perm), (want.keys, want.perm), "{n} rows spanning {span}");
+            }
+        }
+        crate::set_num_threads(2);
     }
 
     #[test]
