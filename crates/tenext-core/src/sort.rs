@@ -350,6 +350,7 @@ pub(crate) fn argsort_coords(coords: &[[i32; 4]], range: &FieldRange) -> Sorted 
 /// Sorts the words and reads keys and permutation off them.
 fn sorted_of_words((words, plan, layout, ranges, hist): Words) -> Sorted {
     let n = words.len();
+    debug_assert!(n <= u32::MAX as usize, "the permutation is u32");
     let (sorted, _) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
     let mut out = Sorted { keys: vec![0; n], perm: vec![0; n] };
     let chunk = parallel::chunk_len(n, MIN_TASK);
