@@ -61,7 +61,7 @@ def kernel_map_plan(
     tensor_stride: int = 1,
     dilation: int = 1,
     transposed: bool = False,
-) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64], ConvPlan]: ...
+) -> tuple[npt.NDArray[np.int64], ConvPlan]: ...
 def strided_map_from_downsample(
     fine: npt.NDArray[np.int32],
     coarse: npt.NDArray[np.int32],

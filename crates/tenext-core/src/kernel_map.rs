@@ -21,7 +21,7 @@
 //! hash probe per fine site instead (`lattice.rs`).
 
 use crate::error::{Error, Result};
-use crate::key::{check_coords, pack_all, AXIS_BITS, COORD_MAX};
+use crate::key::{check_scanned, pack_all, RowScan, AXIS_BITS, COORD_MAX};
 use crate::parallel;
 use crate::sort::{argsort_coords, FieldRange};
 
@@ -156,21 +156,24 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     if reach > COORD_MAX as i64 {
         return Err(Error::invalid(format!("kernel reach {reach} (kernel, stride and dilation) exceeds {COORD_MAX}")));
     }
-    check_coords(out_coords, reach)?;
-    if !std::ptr::eq(in_coords, out_coords) {
-        check_coords(in_coords, 0)?;
+    let same = std::ptr::eq(in_coords, out_coords);
+    let out_scan = RowScan::of(out_coords);
+    check_scanned(out_coords, &out_scan, reach)?;
+    let in_scan = if same { out_scan } else { RowScan::of(in_coords) };
+    if !same {
+        check_scanned(in_coords, &in_scan, 0)?;
     }
 
     if let Some(map) = lattice::lattice_map(in_coords, out_coords, p)? {
         return Ok(map);
     }
     let offsets = kernel_offsets(p.kernel_size);
-    let input = SortedSet::new(in_coords);
+    let input = SortedSet::new(in_coords, &in_scan);
     if let Some(w) = input.keys.windows(2).find(|w| w[0] == w[1]) {
         return Err(Error::invalid(format!("in_coords has duplicate rows ({:?})", crate::key::unpack_key(w[0]))));
     }
     // The same slice for both sides (a submanifold map) shares one sort.
-    let output = (!std::ptr::eq(in_coords, out_coords)).then(|| SortedSet::new(out_coords));
+    let output = (!same).then(|| SortedSet::new(out_coords, &out_scan));
     let output = output.as_ref().unwrap_or(&input);
 
     let sign = if p.transposed { -1 } else { 1 };
@@ -301,28 +304,14 @@ struct SortedSet {
 }
 
 impl SortedSet {
-    /// The sorted set. Sorted input (a voxelize or downsample result, or a coarser set of the
-    /// encoder) is detected and not sorted again.
-    ///
-    /// One pass over the rows finds whether they ascend (signed lexicographic order is key order)
-    /// and each field's range, from which unsorted rows go straight into the sort's words.
-    fn new(coords: &[[i32; 4]]) -> Self {
-        const PIECE: usize = 1 << 15;
-        let pieces = parallel::map_tasks(coords.len().div_ceil(PIECE), |t| {
-            let piece = &coords[t * PIECE..((t + 1) * PIECE).min(coords.len())];
-            let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * PIECE - 1] <= piece[0]);
-            let (lo, hi) = piece.iter().fold(([i32::MAX; 4], [i32::MIN; 4]), |(lo, hi), c| {
-                (std::array::from_fn(|f| lo[f].min(c[f])), std::array::from_fn(|f| hi[f].max(c[f])))
-            });
-            (ascending, lo, hi)
-        });
-        if pieces.iter().all(|p| p.0) {
+    /// The sorted set of rows with the scan the range check took of them. Sorted input (a
+    /// voxelize or downsample result, or a coarser set of the encoder) is not sorted again;
+    /// unsorted rows go straight into the sort's words, whose layout the scan's bounds give.
+    fn new(coords: &[[i32; 4]], scan: &RowScan) -> Self {
+        if scan.ascending {
             return SortedSet { perm: None, keys: pack_all(coords) };
         }
-        let (lo, hi) = pieces.iter().fold(([i32::MAX; 4], [i32::MIN; 4]), |(lo, hi), p| {
-            (std::array::from_fn(|f| lo[f].min(p.1[f])), std::array::from_fn(|f| hi[f].max(p.2[f])))
-        });
-        let s = argsort_coords(coords, &FieldRange::of_coords(lo, hi));
+        let s = argsort_coords(coords, &FieldRange::of_coords(scan.lo, scan.hi));
         SortedSet { perm: Some(s.perm), keys: s.keys }
     }
     #[inline]

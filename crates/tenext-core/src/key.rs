@@ -106,24 +106,53 @@ fn check_coord(c: [i32; 4], reach: i64) -> Result<()> {
 /// assert!(check_coords(&[[0, COORD_MAX - 2, 0, 0]], 3).is_err());
 /// ```
 pub fn check_coords(coords: &[[i32; 4]], reach: i64) -> Result<()> {
+    check_scanned(coords, &RowScan::of(coords), reach)
+}
+
+/// One pass over coordinate rows: each field's minimum and maximum, and whether the rows ascend
+/// (signed lexicographic order, which is key order).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowScan {
+    pub lo: [i32; 4],
+    pub hi: [i32; 4],
+    pub ascending: bool,
+}
+
+impl RowScan {
+    /// The scan of `coords`, in parallel pieces (branch-free, so each piece vectorises: a
+    /// per-row range check with an early exit took 5-10 ns a row, a large share of a small
+    /// kernel map).
+    pub fn of(coords: &[[i32; 4]]) -> RowScan {
+        const PIECE: usize = 1 << 15;
+        let pieces = crate::parallel::map_tasks(coords.len().div_ceil(PIECE), |t| {
+            let piece = &coords[t * PIECE..((t + 1) * PIECE).min(coords.len())];
+            let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * PIECE - 1] <= piece[0]);
+            piece.iter().fold(RowScan { lo: [i32::MAX; 4], hi: [i32::MIN; 4], ascending }, |s, c| s.join(&RowScan { lo: *c, hi: *c, ascending: true }))
+        });
+        pieces.iter().fold(RowScan { lo: [i32::MAX; 4], hi: [i32::MIN; 4], ascending: true }, |s, p| s.join(p))
+    }
+    /// The scan of two consecutive pieces' bounds (`ascending` only as both are; the caller checks
+    /// the seam).
+    fn join(&self, o: &RowScan) -> RowScan {
+        RowScan {
+            lo: std::array::from_fn(|f| self.lo[f].min(o.lo[f])),
+            hi: std::array::from_fn(|f| self.hi[f].max(o.hi[f])),
+            ascending: self.ascending & o.ascending,
+        }
+    }
+}
+
+/// [`check_coords`] given the rows' [`RowScan`]: their bounds decide, and only a set that fails
+/// is walked row by row, to name the first row out of range.
+pub(crate) fn check_scanned(coords: &[[i32; 4]], scan: &RowScan, reach: i64) -> Result<()> {
     if !(0..=(1 << AXIS_BITS)).contains(&reach) {
         return Err(Error::invalid(format!("kernel reach {reach} is not in [0, {}]", 1 << AXIS_BITS)));
     }
-    // One branch-free pass first (unsigned range tests OR-ed together: it vectorises): a per-row
-    // check with an early exit took 5-10 ns a row, a large share of a small kernel map. Only a
-    // set that fails is walked row by row, to name the first row out of range.
     let (lo, hi) = (COORD_MIN as i64 + reach, COORD_MAX as i64 - reach);
-    if lo <= hi {
-        let (lo, span) = (lo as i32, (hi - lo) as u32);
-        let bad = coords.iter().fold(false, |bad, c| {
-            bad | (c[0] as u32 > BATCH_MAX as u32)
-                | (c[1].wrapping_sub(lo) as u32 > span)
-                | (c[2].wrapping_sub(lo) as u32 > span)
-                | (c[3].wrapping_sub(lo) as u32 > span)
-        });
-        if !bad {
-            return Ok(());
-        }
+    let fits = coords.is_empty()
+        || (scan.lo[0] >= 0 && scan.hi[0] <= BATCH_MAX && (1..4).all(|f| scan.lo[f] as i64 >= lo && scan.hi[f] as i64 <= hi));
+    if fits {
+        return Ok(());
     }
     coords.iter().try_for_each(|&c| check_coord(c, reach))
 }

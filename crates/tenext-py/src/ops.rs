@@ -83,10 +83,10 @@ pub fn kernel_map<'py>(
     Ok((rows_to_numpy(py, m.offsets)?, vec_to_numpy(py, m.in_idx), vec_to_numpy(py, m.out_idx), vec_to_numpy(py, m.offset_ptr)))
 }
 
-type MapPlanOut<'py> = (Bound<'py, PyArray2<i32>>, Bound<'py, PyArray1<i64>>, PyConvPlan);
+type MapPlanOut<'py> = (Bound<'py, PyArray1<i64>>, PyConvPlan);
 
-/// `kernel_map` and the fused kernels' plan of it in one call: `(offsets, offset_ptr, plan)`. The
-/// map's pair arrays become the plan's without a copy (`ConvPlan.pairs()` copies them out when
+/// `kernel_map` and the fused kernels' plan of it in one call: `(offset_ptr, plan)`. The map's
+/// pair arrays become the plan's without a copy (`ConvPlan.pairs()` copies them out when
 /// something needs them), which the convolution layers use when they run on the fused kernels.
 #[pyfunction]
 #[pyo3(signature = (in_coords, out_coords, kernel_size, *, tensor_stride = 1, dilation = 1, transposed = false))]
@@ -100,12 +100,11 @@ pub fn kernel_map_plan<'py>(
     transposed: bool,
 ) -> PyResult<MapPlanOut<'py>> {
     let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
-    let (offsets, offset_ptr, plan) = on_coords(py, in_coords, out_coords, |a, b| {
-        let mut map = tenext_core::kernel_map_with_params(a, b, params)?;
-        let (offsets, offset_ptr) = (std::mem::take(&mut map.offsets), map.offset_ptr.clone());
-        Ok((offsets, offset_ptr, tenext_core::ConvPlan::from_map(map, a.len(), b.len())?))
+    let plan = on_coords(py, in_coords, out_coords, |a, b| {
+        tenext_core::ConvPlan::from_map(tenext_core::kernel_map_with_params(a, b, params)?, a.len(), b.len())
     })?;
-    Ok((rows_to_numpy(py, offsets)?, vec_to_numpy(py, offset_ptr), PyConvPlan::from(plan)))
+    let offset_ptr = plan.offset_ptr().iter().map(|&p| p as i64).collect();
+    Ok((vec_to_numpy(py, offset_ptr), PyConvPlan::from(plan)))
 }
 
 /// The `kernel_size == stride` (even) strided map read off a downsample's fine-to-coarse map.

@@ -258,10 +258,9 @@ def kernel_map_plan(
     """
     a = coords_to_numpy(in_coords, "in_coords")
     b = a if out_coords is in_coords else coords_to_numpy(out_coords, "out_coords")
-    _, ptr, plan = _core.kernel_map_plan(
+    return _core.kernel_map_plan(
         a, b, int(kernel_size), tensor_stride=int(tensor_stride), dilation=int(dilation), transposed=bool(transposed)
     )
-    return ptr, plan
 
 
 def strided_map_from_downsample(fine: np.ndarray, coarse: np.ndarray, inverse: np.ndarray, kernel_size: int, *,
