@@ -186,7 +186,7 @@ def test_a_goal_inside_the_margin_costs_the_margin_only_on_a_short_last_leg() ->
 
 def test_a_corner_the_controller_cuts_too_close_is_driven_with_the_tight_look_ahead() -> None:
     """The same path, predicted with half the look-ahead, keeps clear where the default look-ahead cuts in."""
-    from tenext.nav.closed_loop import LoopParams, _predict, _tight_controller, _trajectory_slack
+    from tenext.nav.closed_loop import LoopParams, _predict, _tight_controllers, _trajectory_slack
     from tenext.nav.controller import Pose
 
     p = LoopParams()
@@ -196,8 +196,35 @@ def test_a_corner_the_controller_cuts_too_close_is_driven_with_the_tight_look_ah
     world.add_obstacle_points(np.array([[5.5, 0.5]]))
     state = Pose(1.0, 0.0, 0.0)
     default = _predict(state, path, path[-1], p.controller, partial=False)
-    tight_ctrl = _tight_controller(p)
-    assert tight_ctrl is not None and tight_ctrl.lookahead == p.tight_lookahead < p.controller.lookahead
-    tight = _predict(state, path, path[-1], tight_ctrl, partial=False)
+    ctrls = _tight_controllers(p)
+    assert [c.lookahead for c in ctrls] == list(p.tight_lookaheads) and all(c.lookahead < p.controller.lookahead for c in ctrls)
+    tight = _predict(state, path, path[-1], ctrls[0], partial=False)
     assert _trajectory_slack(world, default, p, path[-1]) < 0 <= _trajectory_slack(world, tight, p, path[-1])
-    assert _tight_controller(LoopParams(tight_lookahead=0.0)) is None
+    assert _tight_controllers(LoopParams(tight_lookaheads=())) == []
+    # values not below the default look-ahead (or not positive) are no retry
+    assert [c.lookahead for c in _tight_controllers(LoopParams(tight_lookaheads=(0.0, 0.4, 1.0, 2.0)))] == [0.4]
+
+
+def test_near_a_tight_end_the_trajectory_is_held_to_the_ends_clearance_over_the_whole_end_zone() -> None:
+    """Where the controller turns onto the last leg (up to `_END_ZONE` from the end) it need not keep the margin.
+
+    The end stands 0.36 m from an obstacle (inside r + check_margin = 0.45 m). A trajectory point 1.2 m
+    from the end, past the leg's metre, passing another obstacle at 0.36 m is accepted; the same pass
+    farther from the end is not, and nowhere is a pass closer than r.
+    """
+    from tenext.nav.closed_loop import _END_ZONE, _LEG, LoopParams, _trajectory_slack
+
+    p = LoopParams()
+    world = _open_ground()
+    end = np.array([15.0, 0.0])
+    world.add_obstacle_points(np.array([[15.0, 0.36], [13.8, 0.36], [10.0, 0.36], [13.8, -0.25]]))
+    assert _LEG < 1.2 <= _END_ZONE
+
+    def line(x0: float, x1: float) -> np.ndarray:
+        return np.column_stack([np.linspace(x0, x1, 50), np.zeros(50)])
+
+    assert _trajectory_slack(world, line(12.5, 15.0), p, end) < 0  # (13.8, -0.25): closer than r
+    world = _open_ground()
+    world.add_obstacle_points(np.array([[15.0, 0.36], [13.8, 0.36], [10.0, 0.36]]))
+    assert _trajectory_slack(world, line(12.5, 15.0), p, end) >= 0  # the 0.36 m pass 1.2 m from the end
+    assert _trajectory_slack(world, line(8.5, 15.0), p, end) < 0  # the 0.36 m pass 5 m from the end

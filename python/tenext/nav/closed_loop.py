@@ -35,7 +35,7 @@ little of some hazards:
   before a strip always is.
 - A start or goal within the margin of an obstacle costs the margin only on a straight leg of at
   most 1 m at that end of the plan, not on the whole path; a plan whose trajectory still cuts a
-  corner too close is driven with a tighter look-ahead (``tight_lookahead``) if that keeps clear.
+  corner too close is driven with a tighter look-ahead (``tight_lookaheads``) if that keeps clear.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
@@ -85,9 +85,9 @@ class LoopParams:
     (`shadow_hazards`' ``seen``). Off by default: with ground-truth classes 0.15 m reached 60 of the
     bench's 64 reachable goals instead of 56, but with the shipped network, which is what drives,
     the bench collided 24 times instead of 21 (13 instead of 8 on reachable tasks, steep slopes 12
-    instead of 8), reaching 44 goals either way. ``tight_lookahead``: the controller's look-ahead
-    (metres) for a plan whose trajectory at the default look-ahead cuts a corner too close to an
-    obstacle (0 switches the retry off).
+    instead of 8), reaching 44 goals either way. ``tight_lookaheads``: the controller's look-aheads
+    (metres), tried in turn, for a plan whose trajectory at the default look-ahead cuts a corner too
+    close to an obstacle (empty switches the retry off; values not below the default are skipped).
     """
 
     robot_radius: float = 0.3
@@ -111,7 +111,7 @@ class LoopParams:
     revise_cell: float = 0.2
     shadows: bool = True
     shadow_seen: float = 0.0
-    tight_lookahead: float = 0.5
+    tight_lookaheads: tuple[float, ...] = (0.5, 0.25)
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -207,7 +207,14 @@ def _plan(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: Loop
 
 _LEG = 1.0
 """Longest straight leg (m) `_plan` drives with the bare radius at either end of a plan: within a metre of
-the robot or of the path's end the trajectory check asks only for the clearance of that place."""
+the robot the trajectory check asks only for the clearance of that place."""
+
+_END_ZONE = _LEG + 0.5
+"""Within this of a path's end the trajectory check asks only for the end's clearance (never less than
+``r``): the last leg is up to `_LEG` long, and the controller turns onto it before reaching its start,
+where its trajectory swings up to half a look-ahead off the path. With the zone at `_LEG`, the bench's
+approaches to goals near obstacles failed the check 1.0-1.3 m from the end (clearance 0.33-0.38 m
+against 0.45 m) at every look-ahead, which left no plan to drive."""
 
 
 def _clear_end(world: TraversabilityMap, at: np.ndarray, p: LoopParams, margin: float) -> np.ndarray | None:
@@ -302,10 +309,10 @@ def _predict(state: Pose, path_xy: np.ndarray, goal: np.ndarray, ctrl: Controlle
 def _trajectory_slack(world: TraversabilityMap, xy: np.ndarray, p: LoopParams, end: np.ndarray | None = None) -> float:
     """How far the predicted positions stay outside ``r + check_margin`` of every mapped obstacle (< 0: inside).
 
-    Within a metre of where the robot stands, or of the path's ``end``, a point is held only to the
-    clearance of that place (never less than ``r``): a robot that stands near an obstacle seen late must
-    be able to leave, and a goal may lie closer than the margin to an obstacle. The path itself is on
-    known ground.
+    Within `_LEG` of where the robot stands, or `_END_ZONE` of the path's ``end``, a point is held only
+    to the clearance of that place (never less than ``r``): a robot that stands near an obstacle seen
+    late must be able to leave, and a goal may lie closer than the margin to an obstacle. The path
+    itself is on known ground.
     """
     tree = world.obstacle_tree()
     if len(tree) == 0:
@@ -314,12 +321,17 @@ def _trajectory_slack(world: TraversabilityMap, xy: np.ndarray, p: LoopParams, e
     d = tree.nearest_distance(q)
     full = p.robot_radius + p.check_margin
     need = np.full(d.shape, full)
-    places = [(q[0], float(d[0]))]
+    places = [(q[0], float(d[0]), _LEG)]
     if end is not None:
-        places.append((end, float(tree.nearest_distance(np.ascontiguousarray(end.reshape(1, 2)))[0])))
-    for at, clear in places:
-        near = np.hypot(q[:, 0] - at[0], q[:, 1] - at[1]) <= 1.0
+        places.append((end, float(tree.nearest_distance(np.ascontiguousarray(end.reshape(1, 2)))[0]), _END_ZONE))
+    for at, clear, reach in places:
+        near = np.hypot(q[:, 0] - at[0], q[:, 1] - at[1]) <= reach
         need[near] = np.minimum(need[near], max(p.robot_radius, min(full, clear - 0.01)))
+    if os.environ.get("TENEXT_NAV_DEBUG"):
+        i = int(np.argmin(d - need))
+        to_end = math.inf if end is None else float(np.hypot(*(q[i] - end)))
+        print(f"   slack min at step {i}/{len(q)} {q[i].round(2).tolist()} clear {d[i]:.3f} need {need[i]:.3f} to start "
+              f"{float(np.hypot(*(q[i] - q[0]))):.2f} to end {to_end:.2f}")
     return float(np.min(d - need))
 
 
@@ -343,8 +355,8 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
 
     Clear: ``r + check_margin`` from the mapped obstacles (`_trajectory_slack`). Tried in turn: the
     wider margin (twice), then the design's margin with and without shortcutting, each with its own
-    seed. Failing all, the same plans are predicted again with the tight look-ahead
-    (``LoopParams.tight_lookahead``): the controller then follows the path more closely where its
+    seed. Failing all, the same plans are predicted again with each tighter look-ahead in turn
+    (``LoopParams.tight_lookaheads``): the controller then follows the path more closely where its
     corners pass near obstacles (at a lower speed, since the speed scales with the look-ahead).
     Failing that too, the best plan is taken if it keeps ``r + fallback_margin``.
 
@@ -404,13 +416,12 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
             return plan, result, secs, nodes
         if best is None or slack > best.slack:
             best = plan
-    tight = _tight_controller(p)
-    if tight is not None:
+    for tight in _tight_controllers(p):
         for plan in tried:
             ahead = _predict(state, plan.path[:, :2], goal, tight, max_steps=max_steps, partial=plan.partial)
             slack = _trajectory_slack(world, ahead, p, plan.path[-1, :2])
             if os.environ.get("TENEXT_NAV_DEBUG"):
-                print(f"  tight look-ahead: slack {slack:.3f} (was {plan.slack:.3f})")
+                print(f"  look-ahead {tight.lookahead}: slack {slack:.3f} (was {plan.slack:.3f})")
             retry = _Plan(plan.path, plan.partial, slack, plan.result, tight)
             if slack >= 0:
                 return retry, last, secs, nodes
@@ -421,11 +432,9 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
     return None, last, secs, nodes
 
 
-def _tight_controller(p: LoopParams) -> ControllerParams | None:
-    """The controller with ``p.tight_lookahead`` (None when that is off or not tighter than the default)."""
-    if not 0 < p.tight_lookahead < p.controller.lookahead:
-        return None
-    return dataclasses.replace(p.controller, lookahead=p.tight_lookahead)
+def _tight_controllers(p: LoopParams) -> list[ControllerParams]:
+    """The controller with each of ``p.tight_lookaheads`` that is positive and tighter than the default."""
+    return [dataclasses.replace(p.controller, lookahead=a) for a in p.tight_lookaheads if 0 < a < p.controller.lookahead]
 
 
 def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, float], classify: Classifier,
