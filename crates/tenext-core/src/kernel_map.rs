@@ -180,7 +180,7 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     let axis = AxisDeltas::new(p.kernel_size, sign * p.tensor_stride * p.dilation);
     // A submanifold map of an odd kernel is symmetric: `(i, o)` at offset `d` is `(o, i)` at `-d`,
     // and the centre pairs every site with itself. Only the offsets before the centre are searched.
-    let half = std::ptr::eq(in_coords, out_coords) && p.kernel_size % 2 == 1 && !p.transposed;
+    let half = same && p.kernel_size % 2 == 1 && !p.transposed;
     // Small kernels: one merge join of the sorted keys per (dx, dy) kernel column. Larger ones:
     // the column search, which visits only the input columns that exist next to each output
     // column, where the merge joins would visit every output once per kernel column (49 at 7^3).
