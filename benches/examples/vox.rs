@@ -1,4 +1,5 @@
 //! Voxelize timing of the real scan. Usage: vox [threads] [reps] [voxel m, 0.05]; prints median and min.
+//! `VOX_SHUFFLE=1` shuffles the points first (scan order against random order).
 use tenext_core::*;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -7,6 +8,14 @@ fn main() {
     let v: f64 = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(0.05);
     let b = std::fs::read("/work/shared/data/real/semantickitti/seq00_000000_mini-kitti/000000.bin").unwrap();
     let pts: Vec<[f32; 3]> = b.chunks_exact(16).map(|r| { let f = |i: usize| f32::from_le_bytes(r[i..i + 4].try_into().unwrap()); [f(0), f(4), f(8)] }).collect();
+    let mut pts = pts;
+    if std::env::var("VOX_SHUFFLE").is_ok() {
+        let mut x = 12345u64;
+        for i in (1..pts.len()).rev() {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            pts.swap(i, (x >> 33) as usize % (i + 1));
+        }
+    }
     set_num_threads(threads);
     let c0 = cpu_ms();
     let mut t: Vec<f64> = (0..reps).map(|_| { let s = std::time::Instant::now(); std::hint::black_box(voxelize(&pts, [v; 3]).unwrap()); s.elapsed().as_secs_f64() * 1e3 }).collect();

@@ -183,7 +183,7 @@ impl VoxelWords {
 }
 
 /// `out[j] = q.word(points[j], first + j)` for every point (`out.len() == points.len()`), 16
-/// points per step on AVX-512 (bitwise the same words: one correctly rounded division and an
+/// points per step on AVX-512 and 8 on AVX2 (bitwise the same words: one correctly rounded division and an
 /// exact floor per coordinate either way).
 pub(crate) fn voxel_words(isa: Isa, points: &[[f32; 3]], q: &VoxelWords, first: u64, out: &mut [u64]) {
     assert_eq!(points.len(), out.len(), "one word per point");
@@ -191,6 +191,11 @@ pub(crate) fn voxel_words(isa: Isa, points: &[[f32; 3]], q: &VoxelWords, first: 
     if isa == Isa::Avx512f && isa.is_supported() {
         // SAFETY: `is_supported` checked the CPU features the function is compiled for.
         return unsafe { x86::voxel_words_avx512(points, q, first, out) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2Fma && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::voxel_words_avx2(points, q, first, out) };
     }
     let _ = isa;
     voxel_words_portable(points, q, first, out)
@@ -209,6 +214,11 @@ pub(crate) fn point_bounds<T: Coord>(isa: Isa, points: &[[T; 3]]) -> ([[T; 3]; 2
     if isa == Isa::Avx512f && isa.is_supported() {
         // SAFETY: `is_supported` checked the CPU features the function is compiled for.
         return unsafe { x86::point_bounds_avx512(points) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2Fma && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::point_bounds_avx2(points) };
     }
     let _ = isa;
     point_bounds_portable(points)
@@ -367,8 +377,9 @@ mod tests {
     #[test]
     fn voxel_word_twins_agree_bitwise() {
         let mut rng = Lcg::new(5);
-        // 16-point groups and a remainder; voxel faces hit exactly, -0.0, negative coordinates
-        for n in [0usize, 1, 15, 16, 17, 47, 300] {
+        // 16-point (AVX-512) and 8-point (AVX2) groups and remainders; voxel faces hit exactly,
+        // -0.0, negative coordinates
+        for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 47, 300] {
             let mut pts: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(-40.0, 40.0), rng.uniform(-40.0, 40.0), rng.uniform(-3.0, 2.0)]).collect();
             if n > 2 {
                 pts[0] = [-0.0, 0.0, -0.05];

@@ -228,6 +228,72 @@ pub(super) unsafe fn voxel_words_avx512(points: &[[f32; 3]], q: &super::VoxelWor
     super::voxel_words_portable(&points[done..], q, first + done as u64, &mut out[done..]);
 }
 
+/// `super::voxel_words` 8 points at a time on AVX2: the 24 floats of 8 points arrive in three
+/// registers, and each axis takes its 8 lanes from disjoint positions of the three (x from 0, 3, 6
+/// of the first, 1, 4, 7 of the second, 2, 5 of the third, and so on), so two blends and one
+/// permute gather it. Then, per half of 4: widened to f64, divided (correctly rounded), floored
+/// exactly, converted through i32 (in range) and shifted into place. Bitwise the scalar twin's
+/// words.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn voxel_words_avx2(points: &[[f32; 3]], q: &super::VoxelWords, first: u64, out: &mut [u64]) {
+    use std::arch::x86_64::*;
+    let n = points.len();
+    assert_eq!(out.len(), n, "one word per point");
+    let groups = n / 8;
+    // SAFETY: every load reads floats of group g < n / 8 (24 g .. 24 g + 24 <= 3 n), every store
+    // writes words 8 g .. 8 g + 8 <= n; the remaining points take the portable path.
+    unsafe {
+        // after the blends, point i of axis a sits in lane (3 i + a) % 8; the permute moves it to i
+        let order: [__m256i; 3] = std::array::from_fn(|a| {
+            let idx: [i32; 8] = std::array::from_fn(|i| ((3 * i + a) % 8) as i32);
+            _mm256_loadu_si256(idx.as_ptr().cast())
+        });
+        let size = q.size.map(|s| _mm256_set1_pd(s));
+        let min = q.min.map(|m| _mm256_set1_epi64x(m));
+        let shl = q.shl.map(|s| _mm_set_epi64x(0, s as i64));
+        let lanes = _mm256_set_epi64x(3, 2, 1, 0);
+        let flat = points.as_ptr().cast::<f32>();
+        for g in 0..groups {
+            let p = flat.add(24 * g);
+            let (r0, r1, r2) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)), _mm256_loadu_ps(p.add(16)));
+            // axis x: r0 at lanes 0, 3, 6; r1 at 1, 4, 7; r2 at 2, 5 (0b1001_0010 = lanes 1, 4, 7)
+            let xs = _mm256_blend_ps::<0b0010_0100>(_mm256_blend_ps::<0b1001_0010>(r0, r1), r2);
+            // axis y: r0 at 1, 4, 7; r1 at 2, 5; r2 at 0, 3, 6
+            let ys = _mm256_blend_ps::<0b0100_1001>(_mm256_blend_ps::<0b0010_0100>(r0, r1), r2);
+            // axis z: r0 at 2, 5; r1 at 0, 3, 6; r2 at 1, 4, 7
+            let zs = _mm256_blend_ps::<0b1001_0010>(_mm256_blend_ps::<0b0100_1001>(r0, r1), r2);
+            let start = _mm256_add_epi64(lanes, _mm256_set1_epi64x((first + 8 * g as u64) as i64));
+            let mut w = [start, _mm256_add_epi64(start, _mm256_set1_epi64x(4))];
+            for (a, v) in [xs, ys, zs].into_iter().enumerate() {
+                let v = _mm256_permutevar8x32_ps(v, order[a]);
+                let halves = [_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v)];
+                for (h, wh) in halves.into_iter().zip(w.iter_mut()) {
+                    let f = _mm256_round_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(_mm256_div_pd(_mm256_cvtps_pd(h), size[a]));
+                    let c = _mm256_sub_epi64(_mm256_cvtepi32_epi64(_mm256_cvttpd_epi32(f)), min[a]);
+                    *wh = _mm256_add_epi64(*wh, _mm256_sll_epi64(c, shl[a]));
+                }
+            }
+            let o = out.as_mut_ptr().add(8 * g);
+            _mm256_storeu_si256(o.cast(), w[0]);
+            _mm256_storeu_si256(o.add(4).cast(), w[1]);
+        }
+    }
+    let done = 8 * groups;
+    super::voxel_words_portable(&points[done..], q, first + done as u64, &mut out[done..]);
+}
+
+/// `super::point_bounds` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn point_bounds_avx2<T: super::Coord>(points: &[[T; 3]]) -> ([[T; 3]; 2], bool) {
+    super::point_bounds_portable(points)
+}
+
 /// `super::point_bounds` compiled for AVX-512.
 ///
 /// # Safety
