@@ -39,11 +39,13 @@ REAL_SCAN = REPO.parent / "shared" / "data" / "real" / "semantickitti" / "seq00_
 THREADS = 2
 
 
-SETTLE_S = 0.005
+SETTLE_S = 0.02
 """Pause before every timed call. Each engine's idle threads spin for a while after its own call
 (torch's OpenMP workers, tenext's lingering workers); a call timed right after another engine's
 would share the cores with them. 3-30 ms of pause all give the same time for a 7^3 conv after a
-torch matmul (11.2-11.6 ms), none gives 14.4 ms."""
+torch matmul (11.2-11.6 ms), none gives 14.4 ms. spconv's `PointToVoxel` leaves them spinning
+longer: a 0.2 m voxelize of the real scan timed 5 ms after it took 2.90 ms, 20 ms after it 2.65 ms,
+after numpy's `np.unique` 2.54 ms either way (medians of 40 alternating rounds, AMD EPYC host)."""
 
 
 @dataclass

@@ -1,5 +1,6 @@
 //! Voxelize timing of the real scan. Usage: vox [threads] [reps] [voxel m, 0.05]; prints median and min.
-//! `VOX_SHUFFLE=1` shuffles the points first (scan order against random order).
+//! `VOX_SHUFFLE=1` shuffles the points first (scan order against random order); `VOX_REPEAT=k`
+//! voxelizes k copies of the scan side by side.
 use tenext_core::*;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -9,6 +10,10 @@ fn main() {
     let b = std::fs::read("/work/shared/data/real/semantickitti/seq00_000000_mini-kitti/000000.bin").unwrap();
     let pts: Vec<[f32; 3]> = b.chunks_exact(16).map(|r| { let f = |i: usize| f32::from_le_bytes(r[i..i + 4].try_into().unwrap()); [f(0), f(4), f(8)] }).collect();
     let mut pts = pts;
+    if let Some(k) = std::env::var("VOX_REPEAT").ok().and_then(|v| v.parse::<usize>().ok()) {
+        // k copies of the scan side by side, 160 m apart along x: a k times larger cloud
+        pts = (0..k).flat_map(|c| pts.iter().map(move |p| [p[0] + 160.0 * c as f32, p[1], p[2]])).collect();
+    }
     if std::env::var("VOX_SHUFFLE").is_ok() {
         let mut x = 12345u64;
         for i in (1..pts.len()).rev() {

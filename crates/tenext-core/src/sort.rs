@@ -19,7 +19,14 @@ use crate::parallel;
 use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
-const MAX_DIGIT_BITS: u32 = 11;
+/// Widest radix digit: taken only where it saves a whole pass (see [`WordPlan::new`]).
+const MAX_DIGIT_BITS: u32 = 13;
+/// The usual digit limit: narrower digits keep a pass's histogram and its write streams closer
+/// to L1 (8, 9 and 10 bits measured slower than 11, for their extra pass).
+const NARROW_DIGIT_BITS: u32 = 11;
+/// Elements from which wide digits' histograms (8192 buckets per task) cost less than the pass
+/// they save.
+const WIDE_DIGIT_MIN: usize = 1 << 14;
 const BUCKETS: usize = 1 << MAX_DIGIT_BITS;
 /// Elements per task below which a pass is not split.
 const MIN_TASK: usize = 1 << 14;
@@ -150,7 +157,8 @@ impl WordPlan {
         if idx_bits + key_bits > 64 {
             return None;
         }
-        let passes = key_bits.div_ceil(MAX_DIGIT_BITS);
+        let (narrow, wide) = (key_bits.div_ceil(NARROW_DIGIT_BITS), key_bits.div_ceil(MAX_DIGIT_BITS));
+        let passes = if n >= WIDE_DIGIT_MIN && wide < narrow { wide } else { narrow };
         let width = if passes == 0 { 0 } else { key_bits.div_ceil(passes) };
         Some(WordPlan { idx_bits, key_bits, passes, width })
     }
@@ -182,7 +190,7 @@ impl WordPlan {
 
 /// An empty histogram.
 pub(crate) fn new_hist() -> Hist {
-    Box::new([0; BUCKETS])
+    vec![0; BUCKETS].into_boxed_slice().try_into().expect("BUCKETS entries")
 }
 
 /// A zeroed buffer of `n` words.
@@ -497,6 +505,25 @@ mod tests {
             crate::set_num_threads(t);
             check(&keys);
             check(&keys[..70_001]);
+        }
+        crate::set_num_threads(2);
+    }
+
+    #[test]
+    fn wide_digits_save_a_pass_on_large_inputs_only() {
+        let passes = |n: usize, bits: u32| WordPlan::new(n, bits).expect("fits").passes;
+        assert_eq!([passes(1 << 14, 13), passes(1 << 14, 25), passes(1 << 14, 31), passes(1 << 14, 36)], [1, 2, 3, 3]);
+        assert_eq!([passes(1000, 13), passes(1000, 25), passes(1000, 36)], [2, 3, 4]);
+        // 13-bit, 25-bit and 36-bit keys sorted with wide digits (one, two and three passes)
+        let mut rng = crate::test_utils::Lcg::new(4);
+        for (xs, ys, zs) in [(1u32, 1u32, 1u32 << 13), (1 << 9, 1 << 9, 100), (1 << 13, 1 << 13, 1000)] {
+            let keys: Vec<u64> = (0..40_000)
+                .map(|_| crate::key::pack_unchecked([0, (rng.next() % xs) as i32 - 7, (rng.next() % ys) as i32, (rng.next() % zs) as i32 - 50]))
+                .collect();
+            for t in [1, 2] {
+                crate::set_num_threads(t);
+                check(&keys);
+            }
         }
         crate::set_num_threads(2);
     }
