@@ -1,9 +1,8 @@
 //! Coordinates at a coarser tensor stride: the output sites of a strided convolution.
 
 use crate::error::{Error, Result};
-use crate::key::{check_coords, pack_unchecked, unpack_key, COORD_MAX};
-use crate::parallel;
-use crate::sort::unique;
+use crate::key::{check_scanned, RowScan, COORD_MAX};
+use crate::sort::{unique_rows, FieldRange};
 
 /// The result of [`downsample`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -34,30 +33,39 @@ pub fn downsample(coords: &[[i32; 4]], stride: i32, tensor_stride: i32) -> Resul
     if s > COORD_MAX as i64 {
         return Err(Error::invalid(format!("stride * tensor_stride = {s} exceeds {COORD_MAX}")));
     }
-    check_coords(coords, 0)?;
+    let scan = RowScan::of(coords);
+    check_scanned(coords, &scan, 0)?;
     let s = s as i32;
-    // Flooring moves a coordinate down by less than s, so it can leave the range only below.
-    let keys: Vec<u64> = parallel::map_chunks(coords, |c| {
-        let f = |v: i32| v.div_euclid(s) * s;
-        let coarse = [c[0], f(c[1]), f(c[2]), f(c[3])];
-        match check_coords(&[coarse], 0) {
-            Ok(()) => pack_unchecked(coarse),
-            Err(_) => u64::MAX,
-        }
-    });
-    if let Some(i) = keys.iter().position(|&k| k == u64::MAX) {
+    // Flooring moves a coordinate down by less than s, so it can leave the range only below, and
+    // only from the smallest value of an axis: one check of the scan's minima covers every row.
+    let floor = |v: i32| v.div_euclid(s) * s;
+    if let Some(a) = (1..4).find(|&a| floor(scan.lo[a]) < crate::COORD_MIN) {
+        let i = coords.iter().position(|c| c[a] == scan.lo[a]).unwrap_or(0);
         return Err(Error::Overflow {
             what: format!("coarse coordinate of row {i} at stride {s}"),
-            value: coords[i][1..].iter().map(|&v| v.div_euclid(s) as i64 * s as i64).min().unwrap_or(0),
+            value: floor(scan.lo[a]) as i64,
             min: crate::COORD_MIN as i64,
             max: COORD_MAX as i64,
         });
     }
-    let u = unique(&keys);
-    Ok(Downsampled {
-        coords: u.keys.iter().map(|&k| unpack_key(k)).collect(),
-        inverse: u.inverse,
-    })
+    if coords.is_empty() {
+        return Ok(Downsampled { coords: Vec::new(), inverse: Vec::new() });
+    }
+    // The coarse rows span the floored extremes (flooring is monotone); they go straight into the
+    // sort's words. A power-of-two stride (every U-Net level) floors by masking the low bits
+    // (two's complement: `v & -s == floor(v / s) * s`) instead of an integer division per axis.
+    let coarse_of = |c: [i32; 4]| [c[0], floor(c[1]), floor(c[2]), floor(c[3])];
+    let range = FieldRange::of_coords(coarse_of(scan.lo), coarse_of(scan.hi));
+    let (coords, _, inverse) = if s & (s - 1) == 0 {
+        let m = -s;
+        unique_rows(coords.len(), &range, |i| {
+            let c = coords[i];
+            [c[0], c[1] & m, c[2] & m, c[3] & m]
+        })
+    } else {
+        unique_rows(coords.len(), &range, |i| coarse_of(coords[i]))
+    };
+    Ok(Downsampled { coords, inverse })
 }
 
 #[cfg(test)]
@@ -69,10 +77,12 @@ mod tests {
     #[test]
     fn matches_brute_force() {
         let mut rng = Lcg::new(3);
-        for s in [1, 2, 3, 4] {
+        // power-of-two strides (masking) and others (division); sizes below and above the radix
+        // sort's minimum of 64 rows, and none
+        for (s, n) in [(1, 3000), (2, 3000), (3, 3000), (4, 3000), (2, 0), (2, 1), (3, 63), (8, 64), (5, 65)] {
             for ts in [1, 2] {
                 let coords: Vec<[i32; 4]> =
-                    (0..3000).map(|_| [(rng.next() % 2) as i32, (rng.next() % 41) as i32 - 20, (rng.next() % 41) as i32 - 20, (rng.next() % 9) as i32 - 4]).collect();
+                    (0..n).map(|_| [(rng.next() % 2) as i32, (rng.next() % 41) as i32 - 20, (rng.next() % 41) as i32 - 20, (rng.next() % 9) as i32 - 4]).collect();
                 let d = downsample(&coords, s, ts).unwrap();
                 let m = s * ts;
                 let mut map = BTreeMap::new();

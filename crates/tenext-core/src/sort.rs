@@ -324,13 +324,26 @@ fn words_of(n: usize, layout: DenseLayout, dense: impl Fn(usize) -> u64 + Sync) 
     let words = word_buffer(n);
     let ranges = sort_ranges(n);
     let digit = plan.digit(0);
+    // two histograms in turn: sorted or scan-ordered input puts runs of equal digits next to
+    // each other, which would chain every increment on the one before through memory
     let hist = parallel::map_tasks(ranges.len(), |t| {
-        let mut h: Hist = new_hist();
-        for i in ranges[t].clone() {
+        let (mut h, mut h2): (Hist, Hist) = (new_hist(), new_hist());
+        let r = ranges[t].clone();
+        let mut i = r.start;
+        while i + 1 < r.end {
+            let (w, w2) = (plan.word(dense(i), i), plan.word(dense(i + 1), i + 1));
+            words[i].store(w, Relaxed);
+            words[i + 1].store(w2, Relaxed);
+            h[WordPlan::bucket(w, digit)] += 1;
+            h2[WordPlan::bucket(w2, digit)] += 1;
+            i += 2;
+        }
+        if i < r.end {
             let w = plan.word(dense(i), i);
             words[i].store(w, Relaxed);
             h[WordPlan::bucket(w, digit)] += 1;
         }
+        h.iter_mut().zip(h2.iter()).for_each(|(a, b)| *a += b);
         h
     });
     Some((words, plan, layout, ranges, hist))
@@ -353,6 +366,22 @@ pub(crate) fn argsort_coords(coords: &[[i32; 4]], range: &FieldRange) -> Sorted 
         Some(words) => sorted_of_words(words),
         None => argsort(&crate::key::pack_all(coords)),
     }
+}
+
+/// The distinct rows among `row(0..n)` (checked coordinates whose fields span `range`, from
+/// [`FieldRange::of_coords`]) in ascending order, their counts, and each row's index among them:
+/// [`unique`] without packing every row into a key and taking the keys' range first, with the
+/// rows read straight off the sorted words (no unpacking pass).
+pub(crate) fn unique_rows(n: usize, range: &FieldRange, row: impl Fn(usize) -> [i32; 4] + Sync) -> (Vec<[i32; 4]>, Vec<u32>, Vec<i64>) {
+    let layout = DenseLayout::new(range);
+    let words = if n >= 64 { words_of(n, layout, |i| layout.dense_of_coords(row(i))) } else { None };
+    let Some((words, plan, layout, ranges, hist)) = words else {
+        let keys: Vec<u64> = (0..n).map(|i| crate::key::pack_unchecked(row(i))).collect();
+        let u = unique_of_sorted(&comparison_argsort(&keys));
+        return (u.keys.iter().map(|&k| crate::key::unpack_key(k)).collect(), u.counts, u.inverse);
+    };
+    let (sorted, spare) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
+    unique_sorted(&sorted, &plan, spare, |d| layout.coords_of(d))
 }
 
 /// Sorts the words and reads keys and permutation off them.
