@@ -418,8 +418,8 @@ fn gather_pairs(input: &Columns, output: &Columns, d: &AxisDeltas, n_offsets: us
     let n_lists = if half { n_offsets / 2 } else { n_offsets };
     parallel::map_tasks(n_cols.div_ceil(chunk), |t| {
         let cols = t * chunk..((t + 1) * chunk).min(n_cols);
-        let n_pairs_guess = (output.col_start[cols.end] - output.col_start[cols.start]) as usize * 2;
-        let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(n_pairs_guess / n_offsets + 16)).collect();
+        let rows = (output.col_start[cols.end] - output.col_start[cols.start]) as usize;
+        let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(list_capacity(rows, kk))).collect();
         let first_ck = output.col_keys[cols.start];
         let mut ptr: Vec<usize> = x_deltas
             .iter()
@@ -466,6 +466,14 @@ fn gather_pairs(input: &Columns, output: &Columns, d: &AxisDeltas, n_offsets: us
     })
 }
 
+/// First capacity of one offset's pair list for `rows` outputs of a `k^3` kernel: a scanned
+/// surface gives each site about `k^2` neighbours (a LiDAR scan at 0.2 m: 7.5 of 27 and 38 of
+/// 343), so about `rows / k` pairs per offset; guessing `2 rows` in all made most lists grow
+/// twice.
+fn list_capacity(rows: usize, k: u32) -> usize {
+    rows / k as usize + 16
+}
+
 /// Finds every pair by one merge join of the sorted keys per `(dx, dy)` kernel column: for an
 /// output key `K`, the inputs of that column are the keys in `[K + off + d.min, K + off + d.max]`
 /// with `off = dx << 2F | dy << F` (`F = AXIS_BITS`), a contiguous run of the sorted input keys
@@ -493,7 +501,7 @@ fn merge_pairs(input: &SortedSet, output: &SortedSet, d: &AxisDeltas, n_offsets:
     parallel::map_tasks(n_out.div_ceil(chunk), |t| {
         let outs = &output.keys[t * chunk..((t + 1) * chunk).min(n_out)];
         let base = t * chunk;
-        let guess = outs.len() * 2 / n_offsets + 16;
+        let guess = list_capacity(outs.len(), kk);
         let mut lists: OffsetLists = (0..n_lists).map(|_| Vec::with_capacity(guess)).collect();
         for &(off, first, z_max) in &combos {
             let lists = &mut lists[first..(first + kk as usize).min(n_lists)];
