@@ -183,8 +183,8 @@ impl VoxelWords {
 }
 
 /// `out[j] = q.word(points[j], first + j)` for every point (`out.len() == points.len()`), 16
-/// points per step on AVX-512 and 8 on AVX2 (bitwise the same words: one correctly rounded division and an
-/// exact floor per coordinate either way).
+/// points per step on AVX-512 and 8 on AVX2 (bitwise the same words: one correctly rounded
+/// division and an exact floor per coordinate either way).
 pub(crate) fn voxel_words(isa: Isa, points: &[[f32; 3]], q: &VoxelWords, first: u64, out: &mut [u64]) {
     assert_eq!(points.len(), out.len(), "one word per point");
     #[cfg(target_arch = "x86_64")]
