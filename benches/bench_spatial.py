@@ -36,6 +36,11 @@ N_QUERIES = 10_000
 
 
 # --------------------------------------------------------------------------- helpers (bench_engine.py's, without torch)
+SETTLE_S = 0.02
+"""Pause before every timed call: pykdtree's OpenMP workers spin for a while after its queries, and
+a tenext build timed right after them shared the cores with them (as `bench_engine.SETTLE_S`)."""
+
+
 def fmt_ms(v: float | None) -> str:
     return "n/a" if v is None else f"{v:9.2f}"
 
@@ -209,6 +214,7 @@ def bench_knn(points: np.ndarray, queries: np.ndarray, threads: list[int], ks: l
             for rep in range(reps):
                 order = names[rep % len(names):] + names[:rep % len(names)]
                 for name in order:
+                    time.sleep(SETTLE_S)
                     tb, tq, _ = peers[name]()
                     build[name].append(tb)
                     query[name].append(tq)
