@@ -54,6 +54,7 @@ pub fn downsample(coords: &[[i32; 4]], stride: i32, tensor_stride: i32) -> Resul
     // The coarse rows span the floored extremes (flooring is monotone); they go straight into the
     // sort's words. A power-of-two stride (every U-Net level) floors by masking the low bits
     // (two's complement: `v & -s == floor(v / s) * s`) instead of an integer division per axis.
+    // Two instantiations, not a test inside one closure: that one ran 1.16-1.18x slower.
     let coarse_of = |c: [i32; 4]| [c[0], floor(c[1]), floor(c[2]), floor(c[3])];
     let range = FieldRange::of_coords(coarse_of(scan.lo), coarse_of(scan.hi));
     let (coords, _, inverse) = if s & (s - 1) == 0 {

@@ -376,8 +376,7 @@ pub(crate) fn unique_rows(n: usize, range: &FieldRange, row: impl Fn(usize) -> [
     let layout = DenseLayout::new(range);
     let words = if n >= 64 { words_of(n, layout, |i| layout.dense_of_coords(row(i))) } else { None };
     let Some((words, plan, layout, ranges, hist)) = words else {
-        let keys: Vec<u64> = (0..n).map(|i| crate::key::pack_unchecked(row(i))).collect();
-        let u = unique_of_sorted(&comparison_argsort(&keys));
+        let u = unique(&(0..n).map(|i| crate::key::pack_unchecked(row(i))).collect::<Vec<u64>>());
         return (u.keys.iter().map(|&k| crate::key::unpack_key(k)).collect(), u.counts, u.inverse);
     };
     let (sorted, spare) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
