@@ -283,8 +283,9 @@ mod tests {
     #[test]
     fn norm_act_twins_agree_bitwise_and_match_a_float64_reference() {
         let mut rng = Lcg::new(11);
-        for &c in &[1usize, 3, 8, 16, 24, 31, 96, 256] {
-            // 37 rows: two groups of 16 (AVX-512 computes their statistics together) and 5 more;
+        for &c in &[1usize, 3, 8, 9, 16, 24, 31, 32, 96, 256] {
+            // 37 rows: two groups of 16 (AVX-512 computes their statistics together) or four of 8
+            // (AVX2) and 5 more;
             // row 3 is all -0.0 and row 20 constant (zero variance: the epsilon alone)
             let n = 37;
             let mut x: Vec<f32> = (0..n * c).map(|_| rng.uniform(-4.0, 4.0)).collect();

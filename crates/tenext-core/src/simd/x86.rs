@@ -3,9 +3,10 @@
 //! instructions the CPU may lack is undefined behaviour, which the dispatcher in `mod.rs` rules
 //! out with `is_x86_feature_detected!` before every call.
 //!
-//! One piece is hand-written with `std::arch` intrinsics instead: the LayerNorm statistics of 16
-//! rows at a time (`row_stats16`), which performs the portable code's operations in its order
-//! and is compared with the scalar twin bit for bit in the tests.
+//! Some pieces are hand-written with `std::arch` intrinsics instead, among them the LayerNorm
+//! statistics of 16 rows (AVX-512, `row_stats16`) or 8 rows (AVX2, `row_stats8`) at a time, which
+//! perform the portable code's operations in its order and are compared with the scalar twin bit
+//! for bit in the tests.
 
 use super::kernels;
 
@@ -47,28 +48,34 @@ pub(super) unsafe fn outer_acc_avx2(x: &[f32], cin: usize, g: &[f32], cout: usiz
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn norm_act_rows_avx512<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
                                                         residual: Option<&[f32]>, out: &mut [f32]) {
+    // SAFETY: this function's own contract (AVX-512F) is the helper's only one.
+    norm_act_grouped::<ACT, 16>(inp, c, gamma, beta, eps, residual, out, |rows| unsafe { row_stats16(rows, c, eps) })
+}
+
+/// `kernels::norm_act_rows` with the statistics of `G` rows at a time from `stats` (which must
+/// return `kernels::row_stats` of each of the `G` rows it is given, bitwise), the rest per row.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn norm_act_grouped<const ACT: u8, const G: usize>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
+                                                   residual: Option<&[f32]>, out: &mut [f32],
+                                                   stats: impl Fn(&[f32]) -> ([f32; G], [f32; G])) {
     if c == 0 {
         return;
     }
-    let n_rows = out.len() / c;
-    let groups = n_rows / 16;
+    let groups = out.len() / c / G;
     for g in 0..groups {
-        let rows = g * 16 * c..(g + 1) * 16 * c;
-        let (mean, rstd) = {
-            let src: &[f32] = match inp {
-                Some(x) => &x[rows.clone()],
-                None => &out[rows.clone()],
-            };
-            // SAFETY: this function's own contract (AVX-512F) is the helper's only one.
-            unsafe { row_stats16(src, c, eps) }
-        };
-        for r in 0..16 {
-            let at = (g * 16 + r) * c..(g * 16 + r + 1) * c;
+        let rows = g * G * c..(g + 1) * G * c;
+        let (mean, rstd) = stats(match inp {
+            Some(x) => &x[rows.clone()],
+            None => &out[rows.clone()],
+        });
+        for r in 0..G {
+            let at = (g * G + r) * c..(g * G + r + 1) * c;
             kernels::finish_row::<ACT>(inp.map(|x| &x[at.clone()]), &mut out[at.clone()], mean[r], rstd[r], gamma, beta,
                                        residual.map(|v| &v[at.clone()]));
         }
     }
-    let done = groups * 16 * c;
+    let done = groups * G * c;
     kernels::norm_act_rows::<ACT>(inp.map(|x| &x[done..]), c, gamma, beta, eps, residual.map(|v| &v[done..]), &mut out[done..])
 }
 
@@ -165,7 +172,102 @@ fn tree16(acc: [std::arch::x86_64::__m512; 16]) -> std::arch::x86_64::__m512 {
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn norm_act_rows_avx2<const ACT: u8>(inp: Option<&[f32]>, c: usize, gamma: &[f32], beta: &[f32], eps: f32,
                                                       residual: Option<&[f32]>, out: &mut [f32]) {
-    kernels::norm_act_rows::<ACT>(inp, c, gamma, beta, eps, residual, out)
+    // SAFETY: this function's own contract (AVX2 + FMA) is the helper's only one.
+    norm_act_grouped::<ACT, 8>(inp, c, gamma, beta, eps, residual, out, |rows| unsafe { row_stats8(rows, c, eps) })
+}
+
+/// `kernels::row_stats` of 8 consecutive rows of `c` values (`rows.len() >= 8 c`), bitwise the
+/// same: the AVX2 counterpart of `row_stats16`. Each row's 16 lane sums are two registers (lanes
+/// 0-7 and 8-15), whose sum is the tree's first level; the other three levels run for the 8 rows
+/// together as a transpose-and-add, and the square roots and divisions as one vector each. One
+/// row at a time, the trees, square root and division were a chain of dependent latencies that
+/// cost 25-55 ns a row on a Zen host, more than the row's multiply-adds.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_stats8(rows: &[f32], c: usize, eps: f32) -> ([f32; 8], [f32; 8]) {
+    use std::arch::x86_64::*;
+    assert!(c > 0 && rows.len() >= 8 * c, "8 rows of c values");
+    let inv_c = 1.0 / c as f32;
+    // SAFETY: `rows` holds 8 rows of `c` values (checked above), which is `lane_sums8`'s contract.
+    unsafe {
+        let p = rows.as_ptr();
+        let mean = _mm256_mul_ps(lane_sums8(p, c, |v, _| v), _mm256_set1_ps(inv_c));
+        let mut m = [0f32; 8];
+        _mm256_storeu_ps(m.as_mut_ptr(), mean);
+        let var = _mm256_mul_ps(
+            lane_sums8(p, c, |v, r| {
+                let d = _mm256_sub_ps(v, _mm256_set1_ps(m[r]));
+                _mm256_mul_ps(d, d)
+            }),
+            _mm256_set1_ps(inv_c),
+        );
+        let rstd = _mm256_div_ps(_mm256_set1_ps(1.0), _mm256_sqrt_ps(_mm256_add_ps(var, _mm256_set1_ps(eps))));
+        let mut out = [0f32; 8];
+        _mm256_storeu_ps(out.as_mut_ptr(), rstd);
+        (m, out)
+    }
+}
+
+/// `kernels::lane_sum` of `f(v, row)` over 8 rows of `c` values from `p`, then their 8 tree sums
+/// in one register (lane `r`: row `r`). Per row, lanes 0-7 and 8-15 accumulate in two registers
+/// chunk by chunk onto +0.0; the remainder's missing lanes add +0.0 (masked loads, and `f`'s
+/// value cleared there), which leaves a sum that started at +0.0 bitwise unchanged, so this is
+/// the portable code's sum exactly.
+///
+/// # Safety
+/// Only inlined into AVX2 code; `p` must point to 8 rows of `c` values.
+#[inline(always)]
+unsafe fn lane_sums8(p: *const f32, c: usize, f: impl Fn(std::arch::x86_64::__m256, usize) -> std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let (full, rem) = (c / 16, c % 16);
+    // SAFETY: the caller's contract: AVX2 code, and every load stays inside row `r` (`r c .. (r +
+    // 1) c`); the masked loads read only the lanes below `rem`.
+    unsafe {
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        // lanes below `rem` (first register) and below `rem - 8` (second): all ones where loaded
+        let mask_lo = _mm256_cmpgt_epi32(_mm256_set1_epi32(rem as i32), lane);
+        let mask_hi = _mm256_cmpgt_epi32(_mm256_set1_epi32(rem as i32 - 8), lane);
+        let mut b = [_mm256_setzero_ps(); 8];
+        for (r, br) in b.iter_mut().enumerate() {
+            let row = p.add(r * c);
+            let (mut lo, mut hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            for j in 0..full {
+                lo = _mm256_add_ps(lo, f(_mm256_loadu_ps(row.add(16 * j)), r));
+                hi = _mm256_add_ps(hi, f(_mm256_loadu_ps(row.add(16 * j + 8)), r));
+            }
+            if rem > 0 {
+                let tail = row.add(16 * full);
+                lo = _mm256_add_ps(lo, _mm256_and_ps(f(_mm256_maskload_ps(tail, mask_lo), r), _mm256_castsi256_ps(mask_lo)));
+                if rem > 8 {
+                    hi = _mm256_add_ps(hi, _mm256_and_ps(f(_mm256_maskload_ps(tail.add(8), mask_hi), r), _mm256_castsi256_ps(mask_hi)));
+                }
+            }
+            // the tree's first level (lane t plus lane t + 8)
+            *br = _mm256_add_ps(lo, hi);
+        }
+        tree8(b)
+    }
+}
+
+/// Levels 2-4 of `kernels::lane_tree` (lane `t` plus `t + 4`, `t + 2`, `t + 1`) of 8 registers at
+/// once: lane `r` of the result is register `r`'s sum.
+#[target_feature(enable = "avx2,fma")]
+fn tree8(b: [std::arch::x86_64::__m256; 8]) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    // t + 4: [rows 2i | 2i + 1], four values each
+    let mut l2 = [_mm256_setzero_ps(); 4];
+    for (i, v) in l2.iter_mut().enumerate() {
+        let (x, y) = (b[2 * i], b[2 * i + 1]);
+        *v = _mm256_add_ps(_mm256_permute2f128_ps::<0x20>(x, y), _mm256_permute2f128_ps::<0x31>(x, y));
+    }
+    // t + 2: [row 4j: 2 values, row 4j + 2: 2 | row 4j + 1: 2, row 4j + 3: 2]
+    let l3 = |x: __m256, y: __m256| _mm256_add_ps(_mm256_shuffle_ps::<0b01_00_01_00>(x, y), _mm256_shuffle_ps::<0b11_10_11_10>(x, y));
+    let (s0, s1) = (l3(l2[0], l2[1]), l3(l2[2], l2[3]));
+    // t + 1: [rows 0, 2, 4, 6 | rows 1, 3, 5, 7]
+    let s = _mm256_add_ps(_mm256_shuffle_ps::<0b10_00_10_00>(s0, s1), _mm256_shuffle_ps::<0b11_01_11_01>(s0, s1));
+    _mm256_permutevar8x32_ps(s, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7))
 }
 
 /// `super::voxel_words` 16 points at a time: the 48 floats of 16 points are split into x, y and
