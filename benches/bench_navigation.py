@@ -188,7 +188,7 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
 
 def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise = job
+    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
@@ -196,7 +196,8 @@ def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
         scene = LabelledScene(scene)
         classify = scene.classify
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
-                   LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise),
+                   LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise,
+                              max_iterations=max_iterations),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
@@ -228,13 +229,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
     ap.add_argument("--revise-cell", type=float, default=LoopParams.revise_cell,
                     help="cell (m) in which a closer look drops obstacles a farther one left (0: never; default %(default)s)")
+    ap.add_argument("--max-iterations", type=int, default=LoopParams.max_iterations,
+                    help="the planner's iteration cap per plan (default %(default)s)")
     ap.add_argument("--workers", type=int, default=1,
                     help="tasks run in this many processes at once, one thread each (default 1: one process, 2 threads)")
     args = ap.parse_args(argv)
     band = (float(args.height_band[0]), float(args.height_band[1]))
     workers = max(1, args.workers)
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
-    jobs = ((task, band, args.revise_cell) for task in _tasks(args))
+    jobs = ((task, band, args.revise_cell, args.max_iterations) for task in _tasks(args))
     pool = None
     if workers > 1:
         import multiprocessing
