@@ -47,6 +47,13 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
         }
         return;
     }
+    if cin == 8 && cout == 8 && !WIDE {
+        // 8 -> 8 channels (TE-NeXt's finest 7^3 convs): the 8 x 8 weight block stays in registers
+        // and pairs go four at a time. (With more columns, 8-column strips each re-reading the
+        // input rows lost to the row tiles: a 14,467 x 8 -> 32 Linear took 0.26 instead of 0.19 ms.)
+        fma_pairs_c8::<ACC>(x, w, cout, 0, src, dst, base, out);
+        return;
+    }
     // AVX2 tiles keep T/8 x R accumulators, one weight row (T/8) and a broadcast within 15 of the
     // 16 ymm registers: <32, 3> (17) and <24, 4> (16) made LLVM spill accumulators to the stack,
     // a store-load chain in the inner loop (C = 24..64 ran 1.4-1.7x slower on a Zen 2 host,
@@ -85,6 +92,61 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
             1
         };
         col0 += step;
+    }
+}
+
+/// Columns `col0..col0 + 8` of `out[dst[j] - base] (+)= x[src[j]] @ w` for exactly 8 input
+/// channels: the weight block is loaded once for all pairs, and each pair is one chain of 8
+/// multiply-adds per column in ascending channel order (the row tiles' order, so their bits),
+/// [`C8_PAIRS`] chains in flight at a time. The row tiles (`fma_tile::<8, 8>`, or `<8, 4>`) took
+/// 2.6-2.9 ms for that conv where this takes 1.9-2.0.
+#[inline(always)]
+fn fma_pairs_c8<const ACC: bool>(x: &[f32], w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+    let mut wr = [[0f32; 8]; 8];
+    for (c, row) in wr.iter_mut().enumerate() {
+        row.copy_from_slice(&w[c * cout + col0..c * cout + col0 + 8]);
+    }
+    let n = src.len().min(dst.len());
+    let mut j = 0;
+    while j + C8_PAIRS <= n {
+        c8_step::<ACC, C8_PAIRS>(x, &wr, cout, col0, &src[j..j + C8_PAIRS], &dst[j..j + C8_PAIRS], base, out);
+        j += C8_PAIRS;
+    }
+    while j < n {
+        c8_step::<ACC, 1>(x, &wr, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
+        j += 1;
+    }
+}
+
+/// Pairs per step of [`fma_pairs_c8`]: each pair's 8 multiply-adds per column form one dependent
+/// chain (32 cycles of latency), so one pair at a time left the core waiting; two in flight took
+/// a 7^3 conv at 8 channels (14,467 voxels, 1 thread, Zen 3) from 2.5 to 2.2 ms, four to 2.0.
+const C8_PAIRS: usize = 4;
+
+/// `P` pairs of [`fma_pairs_c8`] at once (`src` and `dst` hold `P` values).
+#[inline(always)]
+fn c8_step<const ACC: bool, const P: usize>(x: &[f32], wr: &[[f32; 8]; 8], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize,
+                                            out: &mut [f32]) {
+    let mut xs: [&[f32]; P] = [&[]; P];
+    let mut at = [0usize; P];
+    let mut acc = [[0f32; 8]; P];
+    for q in 0..P {
+        let s = src[q] as usize * 8;
+        xs[q] = &x[s..s + 8];
+        at[q] = (dst[q] as usize - base) * cout + col0;
+        if ACC {
+            acc[q].copy_from_slice(&out[at[q]..at[q] + 8]);
+        }
+    }
+    for c in 0..8 {
+        for q in 0..P {
+            for t in 0..8 {
+                acc[q][t] = xs[q][c].mul_add(wr[c][t], acc[q][t]);
+            }
+        }
+    }
+    for q in 0..P {
+        out[at[q]..at[q] + 8].copy_from_slice(&acc[q]);
     }
 }
 

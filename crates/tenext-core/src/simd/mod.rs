@@ -412,7 +412,9 @@ mod tests {
         // pair counts leave every combination of 4-, 2- and 1-row leftover tiles after full tiles of 4, 6 and 8
         let shapes = [(1, 1), (40, 1), (96, 1), (3, 5), (8, 8), (16, 16), (24, 24), (32, 32), (13, 40), (64, 64), (64, 100), (96, 7), (1, 32), (1, 45), (1, 100),
                       // 24- and 8-column tiles at channel counts below, at and past one 16-lane chunk
-                      (2, 24), (9, 24), (17, 24), (96, 24), (128, 24), (129, 24), (2, 8), (24, 8), (32, 8), (128, 8)];
+                      (2, 24), (9, 24), (17, 24), (96, 24), (128, 24), (129, 24), (2, 8), (24, 8), (32, 8), (128, 8),
+                      // 8 input channels: the 8 x 8 weight block in registers (8, 8, above) or row tiles
+                      (8, 16), (8, 24), (8, 12)];
         for (&(cin, cout), n_pairs) in shapes.iter().flat_map(|s| [(s, 32u32), (s, 37), (s, 38), (s, 39)]) {
             let n_in = 50;
             let x = rand_vec(&mut rng, n_in * cin);
