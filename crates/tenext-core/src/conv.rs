@@ -552,10 +552,11 @@ impl ConvPlan {
         let partials = parallel::map_tasks(tasks.len(), |t| {
             let (_, lo, hi) = tasks[t];
             let mut acc = vec![0f32; kw];
+            let mut scratch = Vec::new();
             let mut p = lo;
             while p < hi {
                 let q = (p + WGRAD_SUB).min(hi);
-                simd::outer_acc(isa, feats, c_in, grad_out, c_out, &src[p..q], &dst[p..q], &mut acc);
+                simd::outer_acc(isa, feats, c_in, grad_out, c_out, &src[p..q], &dst[p..q], &mut acc, &mut scratch);
                 p = q;
             }
             acc

@@ -226,34 +226,36 @@ fn fma_block<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: us
 }
 
 /// `acc += sum_j x[src[j]]^T @ g[dst[j]]`: rows of `x` have `cin` values, rows of `g` `cout`,
-/// `acc` is `cin x cout` row-major; each element sums its pairs in ascending `j`.
+/// `acc` is `cin x cout` row-major; each element sums its pairs in ascending `j`. With `DENSE`,
+/// row `j` of `x` and of `g` is pair `j`'s (rows copied by `simd::outer_acc`; `src` and `dst`
+/// unused).
 #[inline(always)]
-pub(super) fn outer_acc<const WIDE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+pub(super) fn outer_tiles<const WIDE: bool, const DENSE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
     let mut col0 = 0;
     while col0 < cout {
         let rem = cout - col0;
         let step = if rem >= 64 && WIDE {
-            outer_cols::<64, 4>(x, cin, g, cout, col0, src, dst, acc);
+            outer_cols::<64, 4, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             64
         } else if rem >= 32 {
             if WIDE {
-                outer_cols::<32, 4>(x, cin, g, cout, col0, src, dst, acc);
+                outer_cols::<32, 4, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             } else {
-                outer_cols::<32, 2>(x, cin, g, cout, col0, src, dst, acc);
+                outer_cols::<32, 2, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             }
             32
         } else if rem >= 24 {
-            outer_cols::<24, 4>(x, cin, g, cout, col0, src, dst, acc);
+            outer_cols::<24, 4, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             24
         } else if rem >= 16 {
             // <16, 8> compiles to far slower code (measured 5 vs 33 GFLOP/s); keep 4 rows.
-            outer_cols::<16, 4>(x, cin, g, cout, col0, src, dst, acc);
+            outer_cols::<16, 4, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             16
         } else if rem >= 8 {
-            outer_cols::<8, 8>(x, cin, g, cout, col0, src, dst, acc);
+            outer_cols::<8, 8, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             8
         } else {
-            outer_cols::<1, 8>(x, cin, g, cout, col0, src, dst, acc);
+            outer_cols::<1, 8, DENSE>(x, cin, g, cout, col0, src, dst, acc);
             1
         };
         col0 += step;
@@ -262,34 +264,46 @@ pub(super) fn outer_acc<const WIDE: bool>(x: &[f32], cin: usize, g: &[f32], cout
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn outer_cols<const T: usize, const R: usize>(x: &[f32], cin: usize, g: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+fn outer_cols<const T: usize, const R: usize, const DENSE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, col0: usize, src: &[u32],
+                                                                 dst: &[u32], acc: &mut [f32]) {
     let mut c0 = 0;
     while c0 + R <= cin {
-        outer_block::<T, R>(x, cin, g, cout, col0, c0, src, dst, acc);
+        outer_block::<T, R, DENSE>(x, cin, g, cout, col0, c0, src, dst, acc);
         c0 += R;
     }
     while c0 < cin {
-        outer_block::<T, 1>(x, cin, g, cout, col0, c0, src, dst, acc);
+        outer_block::<T, 1, DENSE>(x, cin, g, cout, col0, c0, src, dst, acc);
         c0 += 1;
     }
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn outer_block<const T: usize, const R: usize>(x: &[f32], cin: usize, g: &[f32], cout: usize, col0: usize, c0: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+fn outer_block<const T: usize, const R: usize, const DENSE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, col0: usize, c0: usize,
+                                                                  src: &[u32], dst: &[u32], acc: &mut [f32]) {
     let mut a = [[0f32; T]; R];
     for r in 0..R {
         let d = (c0 + r) * cout + col0;
         a[r].copy_from_slice(&acc[d..d + T]);
     }
-    for (&s, &d) in src.iter().zip(dst) {
-        let go = d as usize * cout + col0;
-        let gr: &[f32] = &g[go..go + T];
-        let xo = s as usize * cin + c0;
-        let xv: &[f32] = &x[xo..xo + R];
-        for r in 0..R {
-            for t in 0..T {
-                a[r][t] = xv[r].mul_add(gr[t], a[r][t]);
+    // The same multiply-adds in both loops (a closure for them kept the tile out of registers).
+    if DENSE {
+        for (xr, gr) in x.chunks_exact(cin).zip(g.chunks_exact(cout)) {
+            let (xv, gr): (&[f32], &[f32]) = (&xr[c0..c0 + R], &gr[col0..col0 + T]);
+            for r in 0..R {
+                for t in 0..T {
+                    a[r][t] = xv[r].mul_add(gr[t], a[r][t]);
+                }
+            }
+        }
+    } else {
+        for (&s, &d) in src.iter().zip(dst) {
+            let (xo, go) = (s as usize * cin + c0, d as usize * cout + col0);
+            let (xv, gr): (&[f32], &[f32]) = (&x[xo..xo + R], &g[go..go + T]);
+            for r in 0..R {
+                for t in 0..T {
+                    a[r][t] = xv[r].mul_add(gr[t], a[r][t]);
+                }
             }
         }
     }

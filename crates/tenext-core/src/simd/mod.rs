@@ -110,21 +110,56 @@ pub(crate) fn fma_rows(isa: Isa, accumulate: bool, x: &[f32], cin: usize, w: &[f
     run!(kernels::fma_rows, false)
 }
 
-/// `acc += sum_j x[src[j]]^T @ g[dst[j]]` (`acc` `cin x cout`, rows of `x` `cin`, of `g` `cout`).
+/// `acc += sum_j x[src[j]]^T @ g[dst[j]]` (`acc` `cin x cout`, rows of `x` `cin`, of `g` `cout`);
+/// `scratch` holds copied rows (reused between calls).
+///
+/// From 32 output columns the pairs' rows are first copied into `scratch` (the `x` rows, then the
+/// `g` rows), and the register tiles walk those consecutive rows instead of computing every
+/// pair's two row addresses again in each of the `cin / R x cout / T` tiles: a 3^3 weight
+/// gradient at 32 and 64 channels (one Zen 3 core) 11.1-11.9 -> 8.9-10.2 ms and 46.5-50 -> 36-38
+/// ms. Below that the copies (a `memcpy` call per row) cost more than they save (24 channels
+/// 5.1-5.4 -> 5.5-6.5 ms), and the tiles read through the indices. The two loops are separate
+/// instantiations: compiled into one function, the indexed one ran 1.1-1.7x slower.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32],
+                        scratch: &mut Vec<f32>) {
+    let n = src.len().min(dst.len());
+    let dense = cout >= 32 && cin > 0;
+    let (x, g) = if dense {
+        scratch.clear();
+        scratch.reserve(n * (cin + cout));
+        for &s in &src[..n] {
+            scratch.extend_from_slice(&x[s as usize * cin..(s as usize + 1) * cin]);
+        }
+        for &d in &dst[..n] {
+            scratch.extend_from_slice(&g[d as usize * cout..(d as usize + 1) * cout]);
+        }
+        scratch.split_at(n * cin)
+    } else {
+        (x, g)
+    };
+    let (src, dst) = (&src[..n], &dst[..n]);
+    macro_rules! run {
+        ($m:ident :: $f:ident, $($wide:literal)?) => {
+            if dense {
+                $m::$f::<$($wide,)? true>(x, cin, g, cout, src, dst, acc)
+            } else {
+                $m::$f::<$($wide,)? false>(x, cin, g, cout, src, dst, acc)
+            }
+        };
+    }
     #[cfg(target_arch = "x86_64")]
     if isa.is_supported() {
         match isa {
             // SAFETY: `is_supported` checked the CPU features the function is compiled for.
-            Isa::Avx512f => return unsafe { x86::outer_acc_avx512(x, cin, g, cout, src, dst, acc) },
+            Isa::Avx512f => return unsafe { run!(x86::outer_acc_avx512,) },
             // SAFETY: as above.
-            Isa::Avx2Fma => return unsafe { x86::outer_acc_avx2(x, cin, g, cout, src, dst, acc) },
+            Isa::Avx2Fma => return unsafe { run!(x86::outer_acc_avx2,) },
             Isa::Scalar => {}
         }
     }
     let _ = isa;
-    kernels::outer_acc::<false>(x, cin, g, cout, src, dst, acc)
+    run!(kernels::outer_tiles, false)
 }
 
 /// Row-wise LayerNorm, activation and residual add (see `kernels::norm_act_rows`): rows from `inp`,
@@ -464,7 +499,7 @@ mod tests {
             let g = rand_vec(&mut rng, n_out * cout);
             let acc0 = rand_vec(&mut rng, cin * cout);
             let mut expect = acc0.clone();
-            kernels::outer_acc::<false>(&x, cin, &g, cout, &src, &dst, &mut expect);
+            outer_acc(Isa::Scalar, &x, cin, &g, cout, &src, &dst, &mut expect, &mut Vec::new());
             let mut naive = acc0.clone();
             for c in 0..cin {
                 for col in 0..cout {
@@ -477,7 +512,7 @@ mod tests {
             assert_eq!(expect, naive, "outer scalar twin vs naive, cin {cin} cout {cout}");
             for isa in all_isas() {
                 let mut got = acc0.clone();
-                outer_acc(isa, &x, cin, &g, cout, &src, &dst, &mut got);
+                outer_acc(isa, &x, cin, &g, cout, &src, &dst, &mut got, &mut vec![f32::NAN; 7]); // a used scratch
                 assert_eq!(got, expect, "outer_acc {isa:?} cin {cin} cout {cout}");
             }
         }

@@ -30,16 +30,16 @@ pub(super) unsafe fn fma_rows_avx2<const ACC: bool>(x: &[f32], cin: usize, w: &[
 /// The CPU must support AVX-512F.
 #[target_feature(enable = "avx512f,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn outer_acc_avx512(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
-    kernels::outer_acc::<true>(x, cin, g, cout, src, dst, acc)
+pub(super) unsafe fn outer_acc_avx512<const DENSE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+    kernels::outer_tiles::<true, DENSE>(x, cin, g, cout, src, dst, acc)
 }
 
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn outer_acc_avx2(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
-    kernels::outer_acc::<false>(x, cin, g, cout, src, dst, acc)
+pub(super) unsafe fn outer_acc_avx2<const DENSE: bool>(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32]) {
+    kernels::outer_tiles::<false, DENSE>(x, cin, g, cout, src, dst, acc)
 }
 
 /// # Safety
