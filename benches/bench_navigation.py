@@ -186,7 +186,7 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
         yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[Task, tuple[float, float], float]) -> tuple[tuple, str]:
+def _run_one(job: tuple[Task, tuple[float, float], float, int]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
     (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations = job
     reachable = math.isfinite(grid_len)

@@ -51,7 +51,7 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
         // 8 -> 8 channels (TE-NeXt's finest 7^3 convs): the 8 x 8 weight block stays in registers
         // and pairs go four at a time. (With more columns, 8-column strips each re-reading the
         // input rows lost to the row tiles: a 14,467 x 8 -> 32 Linear took 0.26 instead of 0.19 ms.)
-        fma_pairs_c8::<ACC>(x, w, cout, 0, src, dst, base, out);
+        fma_pairs_c8::<ACC>(x, w, src, dst, base, out);
         return;
     }
     // AVX2 tiles keep T/8 x R accumulators, one weight row (T/8) and a broadcast within 15 of the
@@ -95,25 +95,25 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
     }
 }
 
-/// Columns `col0..col0 + 8` of `out[dst[j] - base] (+)= x[src[j]] @ w` for exactly 8 input
-/// channels: the weight block is loaded once for all pairs, and each pair is one chain of 8
-/// multiply-adds per column in ascending channel order (the row tiles' order, so their bits),
-/// [`C8_PAIRS`] chains in flight at a time. The row tiles (`fma_tile::<8, 8>`, or `<8, 4>`) took
-/// 2.6-2.9 ms for that conv where this takes 1.9-2.0.
+/// `out[dst[j] - base] (+)= x[src[j]] @ w` for 8 input and 8 output channels: the 8 x 8 weight
+/// block is loaded once for all pairs, and each pair is one chain of 8 multiply-adds per column in
+/// ascending channel order (the row tiles' order, so their bits), [`C8_PAIRS`] chains in flight
+/// at a time. A 7^3 conv at 8 channels (14,467 voxels, one Zen 3 core) took 2.6-2.9 ms in the row
+/// tiles (`fma_tile::<8, 8>`, or `<8, 4>`) and takes 1.9-2.0 ms here.
 #[inline(always)]
-fn fma_pairs_c8<const ACC: bool>(x: &[f32], w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+fn fma_pairs_c8<const ACC: bool>(x: &[f32], w: &[f32], src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
     let mut wr = [[0f32; 8]; 8];
     for (c, row) in wr.iter_mut().enumerate() {
-        row.copy_from_slice(&w[c * cout + col0..c * cout + col0 + 8]);
+        row.copy_from_slice(&w[c * 8..c * 8 + 8]);
     }
     let n = src.len().min(dst.len());
     let mut j = 0;
     while j + C8_PAIRS <= n {
-        c8_step::<ACC, C8_PAIRS>(x, &wr, cout, col0, &src[j..j + C8_PAIRS], &dst[j..j + C8_PAIRS], base, out);
+        c8_step::<ACC, C8_PAIRS>(x, &wr, &src[j..j + C8_PAIRS], &dst[j..j + C8_PAIRS], base, out);
         j += C8_PAIRS;
     }
     while j < n {
-        c8_step::<ACC, 1>(x, &wr, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
+        c8_step::<ACC, 1>(x, &wr, &src[j..j + 1], &dst[j..j + 1], base, out);
         j += 1;
     }
 }
@@ -125,15 +125,14 @@ const C8_PAIRS: usize = 4;
 
 /// `P` pairs of [`fma_pairs_c8`] at once (`src` and `dst` hold `P` values).
 #[inline(always)]
-fn c8_step<const ACC: bool, const P: usize>(x: &[f32], wr: &[[f32; 8]; 8], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize,
-                                            out: &mut [f32]) {
+fn c8_step<const ACC: bool, const P: usize>(x: &[f32], wr: &[[f32; 8]; 8], src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
     let mut xs: [&[f32]; P] = [&[]; P];
     let mut at = [0usize; P];
     let mut acc = [[0f32; 8]; P];
     for q in 0..P {
         let s = src[q] as usize * 8;
         xs[q] = &x[s..s + 8];
-        at[q] = (dst[q] as usize - base) * cout + col0;
+        at[q] = (dst[q] as usize - base) * 8;
         if ACC {
             acc[q].copy_from_slice(&out[at[q]..at[q] + 8]);
         }

@@ -116,10 +116,11 @@ pub(crate) fn fma_rows(isa: Isa, accumulate: bool, x: &[f32], cin: usize, w: &[f
 /// From 32 output columns the pairs' rows are first copied into `scratch` (the `x` rows, then the
 /// `g` rows), and the register tiles walk those consecutive rows instead of computing every
 /// pair's two row addresses again in each of the `cin / R x cout / T` tiles: a 3^3 weight
-/// gradient at 32 and 64 channels (one Zen 3 core) 11.1-11.9 -> 8.9-10.2 ms and 46.5-50 -> 36-38
-/// ms. Below that the copies (a `memcpy` call per row) cost more than they save (24 channels
-/// 5.1-5.4 -> 5.5-6.5 ms), and the tiles read through the indices. The two loops are separate
-/// instantiations: compiled into one function, the indexed one ran 1.1-1.7x slower.
+/// gradient on a real scan at 0.2 m (237,623 pairs, one Zen 3 core) at 32 and 64 channels
+/// 12.5-13.8 -> 10.8-11.4 ms and 55.5 -> 43.8-44.1 ms. Below that the copies (a `memcpy` call
+/// per row) cost more than they save (24 channels 5.1-5.4 -> 5.5-6.5 ms), and the tiles read
+/// through the indices. The two loops are separate instantiations: compiled into one function,
+/// the indexed one ran 1.1-1.7x slower.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32], acc: &mut [f32],
                         scratch: &mut Vec<f32>) {
