@@ -224,6 +224,21 @@ fn fma_block<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: us
     }
 }
 
+/// The rows of every pair copied into `scratch`, one after another: `(x rows, g rows)`, pair `j`'s
+/// at row `j` of each (the `DENSE` layout of [`outer_tiles`]).
+pub(super) fn copy_pair_rows<'a>(x: &[f32], cin: usize, g: &[f32], cout: usize, src: &[u32], dst: &[u32],
+                                 scratch: &'a mut Vec<f32>) -> (&'a [f32], &'a [f32]) {
+    scratch.clear();
+    scratch.reserve(src.len() * cin + dst.len() * cout);
+    for &s in src {
+        scratch.extend_from_slice(&x[s as usize * cin..(s as usize + 1) * cin]);
+    }
+    for &d in dst {
+        scratch.extend_from_slice(&g[d as usize * cout..(d as usize + 1) * cout]);
+    }
+    scratch.split_at(src.len() * cin)
+}
+
 /// `acc += sum_j x[src[j]]^T @ g[dst[j]]`: rows of `x` have `cin` values, rows of `g` `cout`,
 /// `acc` is `cin x cout` row-major; each element sums its pairs in ascending `j`. With `DENSE`,
 /// row `j` of `x` and of `g` is pair `j`'s (rows copied by `simd::outer_acc`; `src` and `dst`

@@ -126,19 +126,7 @@ pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize,
                         scratch: &mut Vec<f32>) {
     let n = src.len().min(dst.len());
     let dense = cout >= 32 && cin > 0;
-    let (x, g) = if dense {
-        scratch.clear();
-        scratch.reserve(n * (cin + cout));
-        for &s in &src[..n] {
-            scratch.extend_from_slice(&x[s as usize * cin..(s as usize + 1) * cin]);
-        }
-        for &d in &dst[..n] {
-            scratch.extend_from_slice(&g[d as usize * cout..(d as usize + 1) * cout]);
-        }
-        scratch.split_at(n * cin)
-    } else {
-        (x, g)
-    };
+    let (x, g) = if dense { kernels::copy_pair_rows(x, cin, g, cout, &src[..n], &dst[..n], scratch) } else { (x, g) };
     let (src, dst) = (&src[..n], &dst[..n]);
     macro_rules! run {
         ($m:ident :: $f:ident, $($wide:literal)?) => {
