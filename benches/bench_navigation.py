@@ -80,6 +80,29 @@ def grid_path_length(free: np.ndarray, axis: np.ndarray, start: np.ndarray, goal
     return float(dijkstra(g, directed=False, indices=s)[t])
 
 
+def hit_context(scene: Scene, xy: list[float] | None, reach: float = 0.5) -> str:
+    """Where a terrain hazard that was hit lies: beside a ditch, water or a step, or on a slope.
+
+    The simulator labels the 0.1 m cells whose height gradient exceeds 25 degrees steep slope, so a
+    ditch's or a pond's rim is a ring of steep-slope cells one or two wide; a hill's flank is a wide
+    band. Tells the two apart: a rim hit says the hazard beside it was missed, a flank hit that the
+    slope itself was.
+    """
+    if xy is None:
+        return ""
+    i, j = scene._cell(np.array(xy[0]), np.array(xy[1]))
+    k = int(math.ceil(reach / CELL))
+    di, dj = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+    disc = di**2 + dj**2 <= k * k
+    ii = np.clip(int(i) + di[disc], 0, scene.n - 1)
+    jj = np.clip(int(j) + dj[disc], 0, scene.n - 1)
+    around = scene.surface[ii, jj]
+    for cls, name in ((13, "a ditch"), (10, "water"), (12, "a step")):
+        if np.any(around == cls):
+            return f"beside {name}"
+    return "on a slope" if float(np.mean(around == 11)) >= 0.4 else "on a slope's rim"
+
+
 def sample_task(rng: np.random.Generator, scene: Scene, free: np.ndarray, axis: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray] | None:
     """A start with no hazard within 4 m and a goal 15-25 m away, both free, with no straight-line solution."""
@@ -186,9 +209,9 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
         yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[Task, tuple[float, float], float, int]) -> tuple[tuple, str]:
+def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations = job
+    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
@@ -197,7 +220,7 @@ def _run_one(job: tuple[Task, tuple[float, float], float, int]) -> tuple[tuple, 
         classify = scene.classify
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
                    LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise,
-                              max_iterations=max_iterations),
+                              max_iterations=max_iterations, step_height=step_height, frontier_probe=frontier),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
@@ -206,6 +229,8 @@ def _run_one(job: tuple[Task, tuple[float, float], float, int]) -> tuple[tuple, 
     hit = CLASSES.get(res.collision_class, str(res.collision_class)) if collided else None
     if collided and res.dropped_obstacle is not None and res.collision_class == 23:
         hit = "rock (dropped or not)"
+    if collided and res.collision_class == 11:
+        hit = f"{hit} {hit_context(scene, res.collision_xy)}"
     row = (reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit)
     ratio = f"{driven / grid_len:6.2f}" if reachable and res.success else "     -"
     line = (f"{k:>4} {scene_seed:>5} {reachable!s:>5} {res.success!s:>3} {collided!s:>4} {res.replans:>7} {driven:>7.1f} "
@@ -231,13 +256,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="cell (m) in which a closer look drops obstacles a farther one left (0: never; default %(default)s)")
     ap.add_argument("--max-iterations", type=int, default=LoopParams.max_iterations,
                     help="the planner's iteration cap per plan (default %(default)s)")
+    ap.add_argument("--step-height", type=float, default=LoopParams.step_height,
+                    help="floor cells this much (m) above or below a neighbour are obstacles (0: off; default %(default)s)")
+    ap.add_argument("--frontier-probe", type=float, default=LoopParams.frontier_probe,
+                    help="where the loop would stop, explore the frontier: unknown ground this far (m) around a tree "
+                         "node (0: off; default %(default)s)")
     ap.add_argument("--workers", type=int, default=1,
                     help="tasks run in this many processes at once, one thread each (default 1: one process, 2 threads)")
     args = ap.parse_args(argv)
     band = (float(args.height_band[0]), float(args.height_band[1]))
     workers = max(1, args.workers)
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
-    jobs = ((task, band, args.revise_cell, args.max_iterations) for task in _tasks(args))
+    jobs = ((task, band, args.revise_cell, args.max_iterations, args.step_height, args.frontier_probe)
+            for task in _tasks(args))
     pool = None
     if workers > 1:
         import multiprocessing
@@ -251,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.model == _TRUTH:
         threshold = "none: ground-truth classes"
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
-          f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m, {workers} worker(s)")
+          f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m, "
+          f"step height {args.step_height} m, frontier probe {args.frontier_probe} m, {workers} worker(s)")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
     rows = []

@@ -228,3 +228,74 @@ def test_near_a_tight_end_the_trajectory_is_held_to_the_ends_clearance_over_the_
     world.add_obstacle_points(np.array([[15.0, 0.36], [13.8, 0.36], [10.0, 0.36]]))
     assert _trajectory_slack(world, line(12.5, 15.0), p, end) >= 0  # the 0.36 m pass 1.2 m from the end
     assert _trajectory_slack(world, line(8.5, 15.0), p, end) < 0  # the 0.36 m pass 5 m from the end
+
+
+def _known_square(half: float = 5.0, spacing: float = 0.25) -> TraversabilityMap:
+    """A map whose known ground is the square |x|, |y| <= ``half`` (flat), sensed from the origin."""
+    g = np.arange(-half, half + 1e-9, spacing)
+    gx, gy = np.meshgrid(g, g)
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    world = TraversabilityMap(threshold=0.5)
+    world.add_scan(ground, np.ones(ground.shape[0]), (0.0, 0.0))
+    return world
+
+
+def test_with_no_node_closer_to_the_goal_exploration_heads_for_the_cheapest_unvisited_frontier() -> None:
+    from tenext.nav.closed_loop import _frontier_node, _toward_goal
+
+    world = _known_square()
+    # root at the origin; three nodes on the square's edges, one inside it
+    nodes = np.array([[0.0, 0.0], [4.5, 0.0], [0.0, 4.5], [-4.5, 0.0], [1.0, 1.0]])
+    parents = np.array([-1, 0, 0, 0, 0])
+    goal = np.array([20.0, 0.0])
+    to_goal = np.hypot(nodes[:, 0] - goal[0], nodes[:, 1] - goal[1])
+    assert _frontier_node(nodes, parents, to_goal, world, None, 1.5) == 1  # 4.5 + 15.5 m: the cheapest
+    visited = np.array([[4.0, 0.0]])
+    assert _frontier_node(nodes, parents, to_goal, world, visited, 1.5) == 2  # looked from there: the next cheapest
+    blocked = to_goal.copy()
+    blocked[[1, 2, 3]] = np.inf  # no edge node stands clear
+    assert _frontier_node(nodes, parents, blocked, world, None, 1.5) is None
+
+    # the robot stands at (4.5, 0), nearer the goal than every node: greedy finds nothing, the frontier does
+    result = {"tree_nodes": nodes, "tree_parents": parents}
+    here = np.array([4.5, 0.0])
+    assert _toward_goal(result, goal, here, world) is None
+    path = _toward_goal(result, goal, here, world, visited=np.array([here]), frontier_probe=1.5)
+    np.testing.assert_allclose(path[:, :2], nodes[[0, 2]])
+
+
+def _floor(rise: float, noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Returns every 0.05 m over x, y + 2 in [0, 4): ``rise`` m higher beyond x = 2, plus uniform ``noise``."""
+    g = np.arange(0.0, 4.0, 0.05)
+    gx, gy = np.meshgrid(g, g - 2.0)
+    z = np.where(gx >= 2.0, rise, 0.0) + np.random.default_rng(seed).uniform(0.0, noise, gx.shape)
+    return np.column_stack([gx.ravel(), gy.ravel(), z.ravel()])
+
+
+def test_a_step_too_high_to_climb_is_an_obstacle_on_both_sides_and_a_low_one_is_not() -> None:
+    for rise, expect in ((0.35, True), (0.12, False)):
+        world = TraversabilityMap(threshold=0.5, step_height=0.28)
+        pts = _floor(rise)
+        world.add_scan(pts, np.ones(pts.shape[0]), (0.0, 0.0))
+        steps = world.step_points()
+        assert steps.shape[0] > 0 if expect else steps.shape[0] == 0
+        if expect:
+            assert np.all(np.abs(steps[:, 0] - 2.0) < 0.25)  # the cells either side of the edge, nothing else
+            assert steps[:, 0].min() < 2.0 < steps[:, 0].max()
+            assert world.planning_obstacles().shape[0] == steps.shape[0]  # the returns themselves are traversable
+
+
+def test_grass_tips_are_no_step_and_the_floor_is_the_lowest_return_over_every_scan() -> None:
+    world = TraversabilityMap(threshold=0.5, step_height=0.28)
+    grass = _floor(0.0, noise=0.25)  # blade tips 0-0.25 m over flat ground
+    world.add_scan(grass, np.ones(grass.shape[0]), (0.0, 0.0))
+    assert world.step_points().shape[0] == 0
+    high = _floor(0.0) + np.array([0.0, 0.0, 0.5])  # a later scan sees only a bank 0.5 m up at the same place
+    world.add_scan(high[high[:, 0] > 2.0], np.ones(int((high[:, 0] > 2.0).sum())), (0.0, 0.0))
+    assert world.step_points().shape[0] == 0  # the lower returns seen before stay the floor
+    world.add_blind_zone((1.0, 0.0))  # flat fill at the returns' median height: not part of the floor
+    assert world.step_points().shape[0] == 0
+    off = TraversabilityMap(threshold=0.5)
+    pts = _floor(0.5)
+    off.add_scan(pts, np.ones(pts.shape[0]), (0.0, 0.0))
+    assert off.step_points().shape[0] == 0  # step_height 0: off

@@ -36,6 +36,12 @@ little of some hazards:
 - A start or goal within the margin of an obstacle costs the margin only on a straight leg of at
   most 1 m at that end of the plan, not on the whole path; a plan whose trajectory still cuts a
   corner too close is driven with a tighter look-ahead (``tight_lookaheads``) if that keeps clear.
+- Optionally (``frontier_probe``), where it would stop because no explored node is nearer the goal
+  than the robot (a wall between them), it drives to the edge of the known ground with the least
+  tree path plus distance to the goal, and from then on never back to where it has been.
+- A floor cell whose lowest traversable return lies ``step_height`` above or below a neighbour's is
+  an obstacle (`TraversabilityMap.step_points`): the network calls a terrace's top and foot
+  traversable, each being flat, and the support rule would join them.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
@@ -88,6 +94,15 @@ class LoopParams:
     instead of 8), reaching 44 goals either way. ``tight_lookaheads``: the controller's look-aheads
     (metres), tried in turn, for a plan whose trajectory at the default look-ahead cuts a corner too
     close to an obstacle (empty switches the retry off; values not below the default are skipped).
+    ``frontier_probe``: where the loop would stop because every attempt ended on the iteration cap
+    with no explored node nearer the goal than the robot, drive to the edge of the known ground
+    (unknown this far around a tree node) with the least tree path plus distance to the goal, away
+    from where the robot has been (`_frontier_plan`). 0, the default, switches it off: on the bench's
+    28 tasks that end there, 1.5 m reached one more of the 4 reachable goals (task 8) and collided
+    7 times instead of 4 (bushes, logs and steep-slope rims the network calls traversable, met on
+    the longer drives), which the zero-collision target does not allow.
+    ``step_height``: floor cells this much above or below a neighbour are obstacles
+    (`TraversabilityMap.step_points`; 0 switches it off).
     """
 
     robot_radius: float = 0.3
@@ -112,6 +127,8 @@ class LoopParams:
     shadows: bool = True
     shadow_seen: float = 0.0
     tight_lookaheads: tuple[float, ...] = (0.5, 0.25)
+    frontier_probe: float = 0.0
+    step_height: float = 0.0
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -135,11 +152,13 @@ class TaskResult:
     world: TraversabilityMap | None = field(default=None, repr=False)
     collision_class: int | None = None
     """The ground-truth class of the obstacle the trajectory came closest to, when closer than ``r``."""
+    collision_xy: list[float] | None = None
+    """Where that obstacle point lies (x, y), when closer than ``r``: what a benchmark looks up in the scene."""
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready dict (no arrays)."""
         keys = ("success", "reason", "path", "trajectory", "path_length_m", "plan_time_s", "nodes_expanded", "control_steps",
-                "min_clearance_m", "replans", "dropped_obstacle", "collision_class")
+                "min_clearance_m", "replans", "dropped_obstacle", "collision_class", "collision_xy")
         return {k: getattr(self, k) for k in keys}
 
 
@@ -350,7 +369,7 @@ def _bounds(world: TraversabilityMap, limits: tuple[float, float, float, float] 
 
 def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: LoopParams, seed: int,
                   bounds: tuple[float, float, float, float] | None,
-                  max_steps: int) -> tuple[_Plan | None, dict[str, Any], float, int]:
+                  max_steps: int, visited: np.ndarray | None = None) -> tuple[_Plan | None, dict[str, Any], float, int]:
     """Plan, simulate the controller along the plan, and accept the plan if the trajectory stays clear.
 
     Clear: ``r + check_margin`` from the mapped obstacles (`_trajectory_slack`). Tried in turn: the
@@ -359,6 +378,9 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
     (``LoopParams.tight_lookaheads``): the controller then follows the path more closely where its
     corners pass near obstacles (at a lower speed, since the speed scales with the look-ahead).
     Failing that too, the best plan is taken if it keeps ``r + fallback_margin``.
+
+    ``visited``: xy places the robot has been, which exploration then leaves out (`_toward_goal`;
+    `run_task` passes them once the robot has headed for a frontier, `_frontier_plan`).
 
     Returns (the plan or None, the last planner result, planning seconds, nodes expanded).
     """
@@ -395,7 +417,8 @@ def _plan_checked(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: Lo
         else:
             # Receding horizon: the goal lies in space not seen yet (unknown is not free), so drive to
             # the explored node nearest to it, look again, and plan again.
-            toward = _toward_goal(result, goal, here, world, p.robot_radius + p.check_margin + p.extra_margin)
+            toward = _toward_goal(result, goal, here, world, p.robot_radius + p.check_margin + p.extra_margin,
+                                  visited=visited)
             if toward is None:
                 if "iteration cap" not in str(result["reason"]) and k >= 1:
                     break  # start or goal invalid: another seed will not help
@@ -452,7 +475,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     sensor = sensor or Sensor(max_range=30.0)
     to_binary = labels_to_binary or load_label_map("synthetic").binarize
     world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells,
-                              revise_cell=p.revise_cell)
+                              revise_cell=p.revise_cell, step_height=p.step_height)
     truth_xy: list[np.ndarray] = [np.zeros((0, 2))]
     truth_cls: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     goal_xy = np.asarray(goal, dtype=np.float64)
@@ -490,11 +513,21 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     path = np.zeros((0, 3))
     reason = "max_steps"
     success = False
+    around = False  # whether the robot has headed for a frontier (exploration then avoids where it has been)
     while replans <= p.max_replans:
-        plan, result, secs, n = _plan_checked(world, state, goal_xy, p, p.seed + 101 * replans, bounds,
-                                              max(1, p.max_control_steps - steps))
+        visited = np.asarray(trajectory)[::10, :2]
+        seed = p.seed + 101 * replans
+        plan, result, secs, n = _plan_checked(world, state, goal_xy, p, seed, bounds, max(1, p.max_control_steps - steps),
+                                              visited if around else None)
         plan_time += secs
         nodes += n
+        if plan is None and p.frontier_probe > 0 and not result.get("success", False) and \
+                "iteration cap" in str(result.get("reason", "")) and result.get("tree_nodes") is not None:
+            plan, secs, n = _frontier_plan(world, state, goal_xy, p, result, seed, bounds,
+                                           max(1, p.max_control_steps - steps), visited)
+            plan_time += secs
+            nodes += n
+            around = around or plan is not None
         if plan is None:
             why = result.get("reason", "no plan") if result else "no plan"
             reason = f"no path: {why}" if not result.get("success", False) else "no path: no plan's trajectory stays clear"
@@ -536,13 +569,14 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
         reason, replans = "too many re-plans", p.max_replans
     traj = np.asarray(trajectory)
     truth = np.vstack(truth_xy)
-    clearance, cls_hit = _clearance(traj[:, :2], truth, np.concatenate(truth_cls), dropped)
+    clearance, cls_hit, hit_xy = _clearance(traj[:, :2], truth, np.concatenate(truth_cls), dropped)
     if clearance >= p.robot_radius:
-        cls_hit = None
+        cls_hit = hit_xy = None
     if success and clearance < p.robot_radius:
         success, reason = False, f"collision (clearance {clearance:.3f} m < r = {p.robot_radius} m)"
     return TaskResult(success, reason, path.tolist(), traj.tolist(), float(result.get("path_length", 0.0)), plan_time, nodes,
-                      steps, clearance, replans, dropped, result.get("tree_nodes"), result.get("tree_parents"), world, cls_hit)
+                      steps, clearance, replans, dropped, result.get("tree_nodes"), result.get("tree_parents"), world, cls_hit,
+                      hit_xy)
 
 
 def _known_goal(world: TraversabilityMap, goal: np.ndarray) -> np.ndarray:
@@ -607,13 +641,53 @@ def _viewpoint(world: TraversabilityMap, goal: np.ndarray, here: np.ndarray, p: 
     return near[far_enough][int(np.argmin(away[far_enough]))].astype(np.float64)
 
 
+_VISITED_REACH = 3.0
+"""Exploration leaves out tree nodes this close (m) to where the robot has been (`_toward_goal`)."""
+
+
+def _frontier_plan(world: TraversabilityMap, state: Pose, goal: np.ndarray, p: LoopParams, result: dict[str, Any],
+                   seed: int, limits: tuple[float, float, float, float] | None, max_steps: int,
+                   visited: np.ndarray) -> tuple[_Plan | None, float, int]:
+    """The last resort when `_plan_checked` found nothing: a partial plan to the frontier (`_toward_goal`).
+
+    Used only where the loop would otherwise stop (no explored node nearer the goal, every attempt
+    on the iteration cap), so every task that did not stop there drives as before. The tree is the
+    last attempt's; the plan to the frontier node is shortcut with the wide margin, and driven with
+    the first look-ahead whose predicted trajectory keeps ``r + fallback_margin``.
+    Returns (the plan or None, planning seconds, nodes expanded).
+    """
+    here = np.array([state.x, state.y])
+    toward = _toward_goal(result, goal, here, world, p.robot_radius + p.check_margin + p.extra_margin,
+                          visited=visited, frontier_probe=p.frontier_probe)
+    if toward is None:
+        return None, 0.0, 0
+    path = toward
+    t0 = time.perf_counter()
+    sub = _plan(world, here, path[-1, :2], p, seed, p.margin + p.extra_margin, True, _bounds(world, limits, here, path[-1, :2]))
+    secs, nodes = time.perf_counter() - t0, int(sub["nodes_expanded"])
+    if sub["success"]:
+        path = np.asarray(sub["path"], dtype=np.float64)
+    for ctrl in [p.controller, *_tight_controllers(p)]:
+        ahead = _predict(state, path[:, :2], goal, ctrl, max_steps=max_steps, partial=True)
+        slack = _trajectory_slack(world, ahead, p, path[-1, :2])
+        if slack >= p.fallback_margin - p.check_margin:
+            return _Plan(path, True, slack, result, ctrl), secs, nodes
+    return None, secs, nodes
+
+
 def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, world: TraversabilityMap | None = None,
-                 clearance: float = 0.0, min_gain: float = 1.0) -> np.ndarray | None:
-    """The tree path to the explored node nearest the goal, if it gets at least ``min_gain`` m closer; else None.
+                 clearance: float = 0.0, min_gain: float = 1.0, visited: np.ndarray | None = None,
+                 frontier_probe: float = 0.0) -> np.ndarray | None:
+    """The tree path to the explored node nearest the goal, if it gets at least ``min_gain`` m closer; else a frontier's.
 
     Only nodes at least ``clearance`` from the ``world``'s obstacles count: the explored node nearest
     the goal usually stands at the frontier, pressed against the obstacle that stopped the tree, where
     the controller's trajectory (which cuts the tree's corners) would not stay clear.
+
+    Nodes within 3 m of a place in ``visited`` do not count either (where the robot has looked from
+    already). When no node gets closer (the robot stands behind a wall, the goal beyond it), and
+    ``frontier_probe`` > 0, the path goes to the frontier node (`_frontier_node`) with the least tree
+    path plus straight distance to the goal instead: the way round.
     """
     nodes, parents = np.asarray(result["tree_nodes"]), np.asarray(result["tree_parents"])
     if nodes.shape[0] < 2:
@@ -623,14 +697,55 @@ def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, wor
         tree = world.obstacle_tree()
         if len(tree):
             d = np.where(tree.nearest_distance(np.ascontiguousarray(nodes[:, :2])) >= clearance, d, np.inf)
+    if visited is not None and len(visited):
+        # Heading back to where it has been undid the way round: task 87 swung between a frontier
+        # and a node by its old place until the re-plan cap.
+        d = np.where(_core.KdTree(np.ascontiguousarray(visited, dtype=np.float64)).nearest_distance(
+            np.ascontiguousarray(nodes[:, :2])) > _VISITED_REACH, d, np.inf)
     best = int(np.argmin(d))
     if d[best] > math.hypot(*(goal - here)) - min_gain:
-        return None
+        if world is None or frontier_probe <= 0:
+            return None
+        found = _frontier_node(nodes, parents, d, world, visited, frontier_probe)
+        if found is None:
+            return None
+        best = found
     chain = [best]
     while parents[chain[-1]] >= 0 and len(chain) <= nodes.shape[0]:
         chain.append(int(parents[chain[-1]]))
     xy = nodes[chain[::-1], :2]
     return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def _frontier_node(nodes: np.ndarray, parents: np.ndarray, to_goal: np.ndarray, world: TraversabilityMap,
+                   visited: np.ndarray | None, probe: float, min_unknown: int = 3) -> int | None:
+    """The tree node on the edge of the known ground with the least tree path + ``to_goal``, or None.
+
+    On the edge: at least ``min_unknown`` of eight points ``probe`` metres around it have no support.
+    Nodes within `_VISITED_REACH` of a ``visited`` place are left out (the robot looked from there
+    already), and so are those whose ``to_goal`` is inf (too close to an obstacle).
+    """
+    cost = np.zeros(nodes.shape[0])
+    for i in range(1, nodes.shape[0]):  # parents precede their children
+        j = int(parents[i])
+        if 0 <= j < i:
+            cost[i] = cost[j] + math.hypot(nodes[i, 0] - nodes[j, 0], nodes[i, 1] - nodes[j, 1])
+        else:
+            cost[i] = math.inf
+    ok = np.isfinite(to_goal) & np.isfinite(cost)
+    if visited is not None and len(visited):
+        ok &= _core.KdTree(np.ascontiguousarray(visited, dtype=np.float64)).nearest_distance(
+            np.ascontiguousarray(nodes[:, :2])) > _VISITED_REACH
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return None
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    ring = nodes[idx, None, :2] + probe * np.stack([np.cos(ang), np.sin(ang)], axis=1)[None]
+    unknown = np.isnan(world.support().query(np.ascontiguousarray(ring.reshape(-1, 2)))).reshape(idx.size, 8).sum(axis=1)
+    idx = idx[unknown >= min_unknown]
+    if idx.size == 0:
+        return None
+    return int(idx[np.argmin(cost[idx] + to_goal[idx])])
 
 
 def _next_vertex(path_xy: np.ndarray, progress: float) -> int:
@@ -640,23 +755,24 @@ def _next_vertex(path_xy: np.ndarray, progress: float) -> int:
 
 
 def _clearance(traj_xy: np.ndarray, truth_xy: np.ndarray, truth_cls: np.ndarray,
-               dropped: list[float] | None) -> tuple[float, int | None]:
-    """Smallest distance from the trajectory to a ground-truth obstacle point or the dropped rock, and its class.
+               dropped: list[float] | None) -> tuple[float, int | None, list[float] | None]:
+    """Smallest distance from the trajectory to a ground-truth obstacle point or the dropped rock, its class and xy.
 
-    The dropped rock is class 23 (rock).
+    The dropped rock is class 23 (rock); its xy is the rock's centre.
     """
-    best, cls = math.inf, None
+    best, cls, where = math.inf, None, None
     if truth_xy.shape[0]:
         idx, dist = _core.KdTree(np.ascontiguousarray(truth_xy)).knn(np.ascontiguousarray(traj_xy), 1)
         i = int(np.argmin(dist[:, 0]))
         best, cls = float(dist[i, 0]), int(truth_cls[idx[i, 0]])
+        where = [float(v) for v in truth_xy[idx[i, 0]]]
         if os.environ.get("TENEXT_NAV_DEBUG"):
             print(f"min clearance {best:.3f} m at trajectory step {i} {traj_xy[i].tolist()} (class {cls})")
     if dropped is not None:
         d = np.hypot(traj_xy[:, 0] - dropped[0], traj_xy[:, 1] - dropped[1]) - dropped[2]
         if float(d.min()) < best:
-            best, cls = float(d.min()), 23
-    return best, cls
+            best, cls, where = float(d.min()), 23, [float(dropped[0]), float(dropped[1])]
+    return best, cls, where
 
 
 def _drop_on_path(scene: Any, path_xy: np.ndarray, state: Pose, sense_in: float = 2.0) -> list[float] | None:

@@ -67,6 +67,10 @@ class TraversabilityMap:
             spacing, so the crest return does not clear its strip) sensed from at most
             ``inferred_ratio`` times its range: ground seen where the scan that inferred the hazard
             saw nothing.
+        step_height: a ``step_cell`` grid cell whose lowest traversable return (over every scan) lies
+            more than this (metres) above or below that of a neighbouring cell is an obstacle
+            (`step_points`); 0 (the default): off.
+        step_cell: the grid cell (metres) of the floor `step_points` compares.
     """
 
     threshold: float = 0.5
@@ -76,6 +80,8 @@ class TraversabilityMap:
     revise_ratio: float = 0.7
     inferred_ratio: float = 1.0
     inferred_reach: float = 0.075
+    step_height: float = 0.0
+    step_cell: float = 0.2
     obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obstacle_range: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """The range (metres, in xy) each obstacle point was sensed at; 0 for points added by hand."""
@@ -86,6 +92,8 @@ class TraversabilityMap:
     _tree: object | None = field(default=None, repr=False)
     _support: object | None = field(default=None, repr=False)
     _planning: np.ndarray | None = field(default=None, repr=False)
+    _floor_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
+    _floor_z: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float],
                  inferred: np.ndarray | None = None) -> None:
@@ -110,6 +118,8 @@ class TraversabilityMap:
             self.obstacles_xy, self.obstacle_range = self.obstacles_xy[keep], self.obstacle_range[keep]
             self.obstacle_inferred = self.obstacle_inferred[keep]
         self.traversable_xyz = np.vstack([self.traversable_xyz, p[trav]])
+        if self.step_height > 0:
+            self._add_floor(p[trav])
         self.sensor_xy = (float(sensor_xy[0]), float(sensor_xy[1]))
         self._support = self._planning = None
         obstacles, obstacle_range, obstacle_inferred = p[ok & ~trav], ranges[ok & ~trav], virtual[ok & ~trav]
@@ -160,6 +170,45 @@ class TraversabilityMap:
         if new_obstacles_xy.shape[0]:
             seen_closer &= ~np.isin(old, self._cells(new_obstacles_xy))
         return seen_closer
+
+    def _add_floor(self, xyz: np.ndarray) -> None:
+        """Fold traversable returns into the floor: the lowest z per ``step_cell`` cell, over every scan.
+
+        The lowest, not the median: on grass the returns come off blade tips 0.15-0.4 m up, and the
+        lowest of several is the one nearest the ground. Only returns count (not `add_blind_zone`'s
+        fill, which is flat and would make a step at the zone's edge on a slope).
+        """
+        if xyz.shape[0] == 0:
+            return
+        ij = np.floor(xyz[:, :2] / self.step_cell).astype(np.int64)
+        keys = np.concatenate([self._floor_keys, (ij[:, 0] << 32) + (ij[:, 1] & 0xFFFFFFFF)])
+        z = np.concatenate([self._floor_z, xyz[:, 2]])
+        order = np.argsort(keys, kind="stable")
+        keys, z = keys[order], z[order]
+        self._floor_keys, first = np.unique(keys, return_index=True)
+        self._floor_z = np.minimum.reduceat(z, first)
+
+    def step_points(self) -> np.ndarray:
+        """Centres of the floor cells (`_add_floor`) more than ``step_height`` above or below a neighbour's.
+
+        A terrace edge, the side of a raised bank, a kerb too high to climb: the network may call both
+        the top and the foot traversable (each is flat), and the support rule joins them. Both cells of
+        such a pair are returned, so the robot keeps its margin from either side. Empty when off.
+        """
+        if not self.step_height > 0 or self._floor_keys.size == 0:
+            return np.zeros((0, 2))
+        i = self._floor_keys >> 32
+        j = (self._floor_keys & 0xFFFFFFFF).astype(np.int64)
+        j = np.where(j >= 1 << 31, j - (1 << 32), j)
+        i0, j0 = int(i.min()) - 1, int(j.min()) - 1
+        grid = np.full((int(i.max()) - i0 + 2, int(j.max()) - j0 + 2), np.nan)
+        ii, jj = i - i0, j - j0
+        grid[ii, jj] = self._floor_z
+        jump = np.zeros(ii.size)
+        for di, dj in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
+            jump = np.fmax(jump, np.abs(grid[ii + di, jj + dj] - self._floor_z))  # NaN: no neighbour there
+        step = jump > self.step_height
+        return np.column_stack([(i[step] + 0.5) * self.step_cell, (j[step] + 0.5) * self.step_cell])
 
     def add_blind_zone(self, xy: tuple[float, float], *, spacing: float = 0.25, max_radius: float = 6.0) -> float:
         """Mark the sensor's blind zone around the robot at ``xy`` as supported ground; return its radius.
@@ -216,10 +265,9 @@ class TraversabilityMap:
         return cells[(d_obs < d_trav) & (d_obs <= rho)]
 
     def planning_obstacles(self) -> np.ndarray:
-        """What the planner and the swept checks avoid: the non-traversable points plus `hazard_points`."""
+        """What the planner and the swept checks avoid: the non-traversable points, `hazard_points`, `step_points`."""
         if self._planning is None:
-            extra = self.hazard_points()
-            self._planning = np.ascontiguousarray(np.vstack([self.obstacles_xy, extra]) if extra.shape[0] else self.obstacles_xy)
+            self._planning = np.ascontiguousarray(np.vstack([self.obstacles_xy, self.hazard_points(), self.step_points()]))
         return self._planning
 
     def obstacle_tree(self) -> _core.KdTree:
