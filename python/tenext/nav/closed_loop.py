@@ -39,9 +39,9 @@ little of some hazards:
 - Optionally (``frontier_probe``), where it would stop because no explored node is nearer the goal
   than the robot (a wall between them), it drives to the edge of the known ground with the least
   tree path plus distance to the goal, and from then on never back to where it has been.
-- A floor cell whose lowest traversable return lies ``step_height`` above or below a neighbour's is
-  an obstacle (`TraversabilityMap.step_points`): the network calls a terrace's top and foot
-  traversable, each being flat, and the support rule would join them.
+- Optionally (``step_height``), a floor cell whose lowest traversable return lies that much above
+  or below a neighbour's is an obstacle (`TraversabilityMap.step_points`): the network calls a
+  terrace's top and foot traversable, each being flat, and the support rule would join them.
 - Optionally (``hazard_cells``) the map fills the gaps between sparse non-traversable returns.
 
 Classification is a callable, so this module needs no torch; `tenext.navigate` passes the model.
@@ -102,7 +102,9 @@ class LoopParams:
     7 times instead of 4 (bushes, logs and steep-slope rims the network calls traversable, met on
     the longer drives), which the zero-collision target does not allow.
     ``step_height``: floor cells this much above or below a neighbour are obstacles
-    (`TraversabilityMap.step_points`; 0 switches it off).
+    (`TraversabilityMap.step_points`). 0, the default, switches it off: at 0.28 m it avoided 4 of
+    the bench's 8 collisions on steep-slope rims, but grass tips beside bare ground made false steps
+    that closed passages (24 goals instead of 28 on the first 59 tasks, with the frontier on).
     """
 
     robot_radius: float = 0.3
