@@ -517,7 +517,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     success = False
     around = False  # whether the robot has headed for a frontier (exploration then avoids where it has been)
     while replans <= p.max_replans:
-        visited = np.asarray(trajectory)[::10, :2]
+        visited = np.asarray(trajectory)[::10, :2] if p.frontier_probe > 0 else None
         seed = p.seed + 101 * replans
         plan, result, secs, n = _plan_checked(world, state, goal_xy, p, seed, bounds, max(1, p.max_control_steps - steps),
                                               visited if around else None)
@@ -525,6 +525,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
         nodes += n
         if plan is None and p.frontier_probe > 0 and not result.get("success", False) and \
                 "iteration cap" in str(result.get("reason", "")) and result.get("tree_nodes") is not None:
+            assert visited is not None
             plan, secs, n = _frontier_plan(world, state, goal_xy, p, result, seed, bounds,
                                            max(1, p.max_control_steps - steps), visited)
             plan_time += secs
@@ -708,7 +709,7 @@ def _toward_goal(result: dict[str, Any], goal: np.ndarray, here: np.ndarray, wor
     if d[best] > math.hypot(*(goal - here)) - min_gain:
         if world is None or frontier_probe <= 0:
             return None
-        found = _frontier_node(nodes, parents, d, world, visited, frontier_probe)
+        found = _frontier_node(nodes, parents, d, world, None, frontier_probe)  # d excludes visited already
         if found is None:
             return None
         best = found

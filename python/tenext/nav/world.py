@@ -134,9 +134,9 @@ class TraversabilityMap:
         self.obstacle_inferred = np.concatenate([self.obstacle_inferred, obstacle_inferred])
         self._tree = self._planning = None
 
-    def _cells(self, xy: np.ndarray) -> np.ndarray:
-        """One int64 key per ``revise_cell`` grid cell of each xy point."""
-        ij = np.floor(xy / self.revise_cell).astype(np.int64)
+    def _cells(self, xy: np.ndarray, cell: float | None = None) -> np.ndarray:
+        """One int64 key per grid cell (``cell``, default ``revise_cell``) of each xy point."""
+        ij = np.floor(xy / (self.revise_cell if cell is None else cell)).astype(np.int64)
         return (ij[:, 0] << 32) + (ij[:, 1] & 0xFFFFFFFF)
 
     def _overruled(self, trav_xy: np.ndarray, trav_range: np.ndarray, new_obstacles_xy: np.ndarray) -> np.ndarray:
@@ -180,8 +180,7 @@ class TraversabilityMap:
         """
         if xyz.shape[0] == 0:
             return
-        ij = np.floor(xyz[:, :2] / self.step_cell).astype(np.int64)
-        keys = np.concatenate([self._floor_keys, (ij[:, 0] << 32) + (ij[:, 1] & 0xFFFFFFFF)])
+        keys = np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)])
         z = np.concatenate([self._floor_z, xyz[:, 2]])
         order = np.argsort(keys, kind="stable")
         keys, z = keys[order], z[order]
