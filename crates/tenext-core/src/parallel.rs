@@ -177,9 +177,15 @@ fn linger(pool: &rayon::ThreadPool) {
 /// caller posts one helper job per worker and then claims tasks itself from a shared counter, as
 /// the helpers do when they start; it returns once every task is claimed and no helper is still
 /// running one. A helper that starts late finds nothing left and leaves at once.
+///
+/// Without a pool (one thread, or one task) the caller runs the tasks alone, through the same
+/// [`Team`], so a panicking task is handled the same way: every other task still runs and the
+/// first panic reaches the caller afterwards, whatever the thread count.
 fn run_tasks(n_tasks: usize, task: &(dyn Fn(usize) + Sync)) {
     let Some(pool) = (n_tasks > 1).then(current_pool).flatten() else {
-        (0..n_tasks).for_each(task);
+        let team = Team::new(n_tasks, task);
+        team.work();
+        team.resume_panic();
         return;
     };
     let team = Arc::new(Team::new(n_tasks, task));
@@ -198,10 +204,7 @@ fn run_tasks(n_tasks: usize, task: &(dyn Fn(usize) + Sync)) {
         }
     }
     linger(&pool);
-    let panic = team.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
-    if let Some(p) = panic {
-        std::panic::resume_unwind(p);
-    }
+    team.resume_panic();
 }
 
 /// The task of a [`Team`] with its lifetime erased.
@@ -249,6 +252,14 @@ impl Team {
             if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| task(i))) {
                 self.panic.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(p);
             }
+        }
+    }
+
+    /// Re-raises, on the caller's thread, the first panic any task raised.
+    fn resume_panic(&self) {
+        let panic = self.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some(p) = panic {
+            std::panic::resume_unwind(p);
         }
     }
 
@@ -461,8 +472,10 @@ mod tests {
 
     #[test]
     fn a_panicking_task_reaches_the_caller_after_every_other_task_ran() {
-        set_num_threads(2);
-        for bad in [0usize, 3, 7] {
+        // Other tests resize the shared pool meanwhile, so this runs at whatever thread count
+        // they leave: the sequential path must keep the same promise as the parallel one.
+        for (bad, threads) in [0usize, 3, 7].into_iter().flat_map(|b| [(b, 1usize), (b, 2)]) {
+            set_num_threads(threads);
             let ran: Vec<AtomicUsize> = (0..8).map(|_| AtomicUsize::new(0)).collect();
             let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 map_tasks(8, |i| {
