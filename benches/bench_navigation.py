@@ -209,9 +209,9 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
         yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float]) -> tuple[tuple, str]:
+def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, float, float]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier = job
+    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier, floor, reach = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
@@ -220,7 +220,8 @@ def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float]) ->
         classify = scene.classify
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
                    LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise,
-                              max_iterations=max_iterations, step_height=step_height, frontier_probe=frontier),
+                              max_iterations=max_iterations, step_height=step_height, frontier_probe=frontier,
+                              revise_floor=floor, revise_reach=reach),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
@@ -254,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="non-traversable points this high above the local ground are obstacles (default -10 1.3)")
     ap.add_argument("--revise-cell", type=float, default=LoopParams.revise_cell,
                     help="cell (m) in which a closer look drops obstacles a farther one left (0: never; default %(default)s)")
+    ap.add_argument("--revise-floor", type=float, default=LoopParams.revise_floor,
+                    help="a look from within this range (m) also counts as closer (0: off; default %(default)s)")
+    ap.add_argument("--revise-reach", type=float, default=LoopParams.revise_reach,
+                    help="a closer look's traversable return this near (m) an obstacle point also overrules it, "
+                         "whatever the cell (0: off; default %(default)s)")
     ap.add_argument("--max-iterations", type=int, default=LoopParams.max_iterations,
                     help="the planner's iteration cap per plan (default %(default)s)")
     ap.add_argument("--step-height", type=float, default=LoopParams.step_height,
@@ -267,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     band = (float(args.height_band[0]), float(args.height_band[1]))
     workers = max(1, args.workers)
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
-    jobs = ((task, band, args.revise_cell, args.max_iterations, args.step_height, args.frontier_probe)
+    jobs = ((task, band, args.revise_cell, args.max_iterations, args.step_height, args.frontier_probe, args.revise_floor,
+             args.revise_reach)
             for task in _tasks(args))
     pool = None
     if workers > 1:
@@ -282,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.model == _TRUTH:
         threshold = "none: ground-truth classes"
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
-          f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m, "
+          f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m "
+          f"(floor {args.revise_floor} m, reach {args.revise_reach} m), "
           f"step height {args.step_height} m, frontier probe {args.frontier_probe} m, {workers} worker(s)")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")

@@ -158,7 +158,7 @@ def paired_warm_rounds(ours, ours_threads: int, peer, rounds: int) -> tuple[list
     This VM's speed drifts by a third within minutes, so timing all of one engine's runs and then
     the other's put the drift into the ratio (3.85-4.38x in three runs within an hour, session
     20); single runs alternating after a pause time each engine cold instead (its caches and
-    idle threads after the other's run: ours 20-30% slower, 3.6-3.7x).
+    idle threads after the other's run: 3.57x and 3.73x in two runs).
     """
     ours_ms, peer_ms = [], []
     for _ in range(rounds):

@@ -299,3 +299,33 @@ def test_grass_tips_are_no_step_and_the_floor_is_the_lowest_return_over_every_sc
     pts = _floor(0.5)
     off.add_scan(pts, np.ones(pts.shape[0]), (0.0, 0.0))
     assert off.step_points().shape[0] == 0  # step_height 0: off
+
+
+def _near_map(**kw: float) -> TraversabilityMap:
+    """One obstacle point at (5.5, 0.1), sensed from the origin: 5.5 m, inside 4 m / 0.7."""
+    world = TraversabilityMap(threshold=0.5, revise_cell=0.2, **kw)
+    world.add_scan(np.array([[5.5, 0.1, 0.0]]), np.array([0.1]), (0.0, 0.0))
+    return world
+
+
+def test_a_look_within_the_floor_range_counts_as_closer() -> None:
+    ground = _ground(5.5, 0.1)
+    for floor, kept in ((0.0, True), (5.0, False)):
+        world = _near_map(revise_floor=floor)
+        world.add_scan(ground, np.ones(ground.shape[0]), (1.5, 0.0))  # 4.0 m: not within 0.7 x 5.5 m
+        assert ([5.5, 0.1] in world.obstacles_xy.tolist()) is kept, floor
+    world = _near_map(revise_floor=5.0)
+    world.add_scan(ground, np.ones(ground.shape[0]), (-0.5, 0.0))  # 6.0 m: farther than the point's own look
+    assert [5.5, 0.1] in world.obstacles_xy.tolist()
+
+
+def test_a_closer_return_near_the_point_overrules_it_across_a_cell_boundary() -> None:
+    beside = _ground(5.7, 0.1, n=3, spread=0.05)  # the next cell along x, 0.15-0.25 m from the point
+    for reach, kept in ((0.0, True), (0.3, False), (0.1, True)):
+        world = _near_map(revise_reach=reach)
+        world.add_scan(beside, np.ones(beside.shape[0]), (2.0, 0.0))  # 3.5 m away: closer
+        assert ([5.5, 0.1] in world.obstacles_xy.tolist()) is kept, reach
+    world = _near_map(revise_reach=0.3)
+    both = np.vstack([beside, [[5.52, 0.12, 0.3]]])  # the new scan also sees an obstacle in the point's cell
+    world.add_scan(both, np.r_[np.ones(beside.shape[0]), 0.2], (2.0, 0.0))
+    assert [5.5, 0.1] in world.obstacles_xy.tolist()

@@ -86,6 +86,12 @@ class LoopParams:
     non-traversable points (`TraversabilityMap.hazard_cell`; 0, the default, switches it off: on 20
     bench tasks it changed nothing once water was handled). ``revise_cell``: a closer look drops
     obstacle points a farther one left (`TraversabilityMap.revise_cell`; 0 switches it off).
+    ``revise_floor``, ``revise_reach``: a look from within that range counts as closer, and its
+    traversable returns that near an obstacle point overrule it across cell borders
+    (`TraversabilityMap.revise_floor`, `revise_reach`). 0, the default, switches them off: at 5 m
+    and 0.3 m the bench reached goals the network's false obstacles had blocked (10, 27, 60, and 8)
+    but lost others (47, 63, 85, 90, 94) and collided 24 times instead of 19, on steep-slope rims
+    and steps whose obstacle points the closer look, which calls them traversable, erased.
     ``shadows``: the dark strip just past a crest that falls away is a hazard (`tenext.nav.shadows`).
     ``shadow_seen``: strip points within this of a return beyond the crest are not dark
     (`shadow_hazards`' ``seen``). Off by default: with ground-truth classes 0.15 m reached 60 of the
@@ -126,6 +132,8 @@ class LoopParams:
     low_returns: bool = True
     hazard_cells: float = 0.0
     revise_cell: float = 0.2
+    revise_floor: float = 0.0
+    revise_reach: float = 0.0
     shadows: bool = True
     shadow_seen: float = 0.0
     tight_lookaheads: tuple[float, ...] = (0.5, 0.25)
@@ -477,7 +485,8 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     sensor = sensor or Sensor(max_range=30.0)
     to_binary = labels_to_binary or load_label_map("synthetic").binarize
     world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells,
-                              revise_cell=p.revise_cell, step_height=p.step_height)
+                              revise_cell=p.revise_cell, revise_floor=p.revise_floor, revise_reach=p.revise_reach,
+                              step_height=p.step_height)
     truth_xy: list[np.ndarray] = [np.zeros((0, 2))]
     truth_cls: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     goal_xy = np.asarray(goal, dtype=np.float64)

@@ -61,6 +61,14 @@ class TraversabilityMap:
             `add_scan`); 0 (the default): obstacle points are never dropped.
         revise_ratio: a look is closer when its nearest traversable return in the cell was sensed
             at most this fraction of the range the obstacle point was sensed at.
+        revise_floor: ...or at most this range (metres) and no farther than the point itself. A
+            spinning LiDAR sees no ground within about 4 m of itself, so without it an obstacle point
+            sensed within 4 m / ``revise_ratio`` (5.7 m) can never be looked at more closely and
+            stays, whatever later scans see there. 0 (the default): off.
+        revise_reach: the new scan's traversable return nearest an obstacle point, if within this
+            distance (metres) and sensed closer, overrules it in whichever cell it lies: a look
+            from nearer than 5.7 m that still reaches the point has it on the sensor's lowest ring,
+            which misses many of the cells. 0 (the default): off.
         inferred_ratio, inferred_reach: an inferred hazard (``add_scan``'s ``inferred``: the dark
             strip past a crest, a patch of lost rays), which no return stands for, is overruled by a
             traversable return within ``inferred_reach`` metres of it (less than the strip's 0.1 m
@@ -78,6 +86,8 @@ class TraversabilityMap:
     hazard_cell: float = 0.0
     revise_cell: float = 0.0
     revise_ratio: float = 0.7
+    revise_floor: float = 0.0
+    revise_reach: float = 0.0
     inferred_ratio: float = 1.0
     inferred_reach: float = 0.075
     step_height: float = 0.0
@@ -142,8 +152,9 @@ class TraversabilityMap:
     def _overruled(self, trav_xy: np.ndarray, trav_range: np.ndarray, new_obstacles_xy: np.ndarray) -> np.ndarray:
         """Which stored obstacle points a new scan overrules.
 
-        A point is overruled when its cell holds a traversable return of the new scan sensed at most
-        ``revise_ratio`` times the point's own range (an inferred hazard: such a return within
+        A point is overruled when its cell (or, with ``revise_reach``, the point's surroundings)
+        holds a traversable return of the new scan sensed closer than the point (at most
+        ``revise_ratio`` times its range, or within ``revise_floor``; an inferred hazard: such a return within
         ``inferred_reach`` of the point, at most ``inferred_ratio`` times its range), and no new
         non-traversable return. Occluded cells get no new returns and so keep their obstacles;
         points added by hand (range 0) stay.
@@ -157,7 +168,11 @@ class TraversabilityMap:
         nearest = np.minimum.reduceat(ranges, first)
         old = self._cells(self.obstacles_xy)
         at = np.clip(np.searchsorted(cells, old), 0, cells.shape[0] - 1)
-        seen_closer = (cells[at] == old) & (nearest[at] <= self.revise_ratio * self.obstacle_range)
+        closer = np.minimum(self.obstacle_range, np.maximum(self.revise_ratio * self.obstacle_range, self.revise_floor))
+        seen_closer = (cells[at] == old) & (nearest[at] <= closer)
+        if self.revise_reach > 0:  # inferred points are decided below, by their own rule
+            idx, dist = _core.KdTree(np.ascontiguousarray(trav_xy)).knn(np.ascontiguousarray(self.obstacles_xy), 1)
+            seen_closer |= (dist[:, 0] <= self.revise_reach) & (trav_range[idx[:, 0]] <= closer)
         inferred = np.flatnonzero(self.obstacle_inferred)
         if inferred.size:
             # An inferred hazard borders the ground that was seen (the crest before a dark strip, the
