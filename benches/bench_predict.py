@@ -6,8 +6,9 @@ from spconv layers (SubMConv3d 5^3 stem and 7^3 block convs, SparseConv3d 2^3 st
 SparseInverseConv3d back onto the encoder's sites, LayerNorm / Linear on the features), timed at 1
 thread because spconv's multi-threaded CPU path gives wrong results (BASELINES.md): once building
 its index pairs every run, once with the pairs cached, the latter in rounds alternating with our
-cached forward, each engine warm (the ratio is the median of the per-round ratios). Also prints the network's arithmetic
-(GFLOP per forward, counted from the actual maps) and what tenext reaches in GFLOP/s.
+cached forward, each engine warm (the ratio is the median of the per-round ratios). Also prints
+the network's arithmetic (GFLOP per forward, counted from the actual maps) and what tenext
+reaches in GFLOP/s.
 
     python benches/bench_predict.py [--scan FILE.bin] [--runs 20] [--threads 2]
 """

@@ -154,9 +154,9 @@ class TraversabilityMap:
 
         A point is overruled when its cell (or, with ``revise_reach``, the point's surroundings)
         holds a traversable return of the new scan sensed closer than the point (at most
-        ``revise_ratio`` times its range, or within ``revise_floor``; an inferred hazard: such a return within
-        ``inferred_reach`` of the point, at most ``inferred_ratio`` times its range), and no new
-        non-traversable return. Occluded cells get no new returns and so keep their obstacles;
+        ``revise_ratio`` times its range, or within ``revise_floor``; an inferred hazard: such a
+        return within ``inferred_reach`` of the point, at most ``inferred_ratio`` times its
+        range), and no new non-traversable return. Occluded cells get no new returns and so keep their obstacles;
         points added by hand (range 0) stay.
         """
         if trav_xy.shape[0] == 0:
