@@ -156,31 +156,31 @@ class TraversabilityMap:
         holds a traversable return of the new scan sensed closer than the point (at most
         ``revise_ratio`` times its range, or within ``revise_floor``; an inferred hazard: such a
         return within ``inferred_reach`` of the point, at most ``inferred_ratio`` times its
-        range), and no new non-traversable return. Occluded cells get no new returns and so keep their obstacles;
-        points added by hand (range 0) stay.
+        range), and no new non-traversable return. Occluded cells get no new returns and so keep
+        their obstacles; points added by hand (range 0) stay.
         """
         if trav_xy.shape[0] == 0:
             return np.zeros(self.obstacles_xy.shape[0], dtype=bool)
-        keys = self._cells(trav_xy)
-        order = np.argsort(keys, kind="stable")
-        keys, ranges = keys[order], trav_range[order]
-        cells, first = np.unique(keys, return_index=True)
-        nearest = np.minimum.reduceat(ranges, first)
+        cells, nearest = _min_per_key(self._cells(trav_xy), trav_range)
         old = self._cells(self.obstacles_xy)
         at = np.clip(np.searchsorted(cells, old), 0, cells.shape[0] - 1)
         closer = np.minimum(self.obstacle_range, np.maximum(self.revise_ratio * self.obstacle_range, self.revise_floor))
         seen_closer = (cells[at] == old) & (nearest[at] <= closer)
-        if self.revise_reach > 0:  # inferred points are decided below, by their own rule
-            idx, dist = _core.KdTree(np.ascontiguousarray(trav_xy)).knn(np.ascontiguousarray(self.obstacles_xy), 1)
-            seen_closer |= (dist[:, 0] <= self.revise_reach) & (trav_range[idx[:, 0]] <= closer)
         inferred = np.flatnonzero(self.obstacle_inferred)
+        if self.revise_reach > 0 or inferred.size:
+            # the new scan's traversable return nearest each stored point (of all, or the inferred)
+            queried = np.arange(old.size) if self.revise_reach > 0 else inferred
+            idx, dist = _core.KdTree(np.ascontiguousarray(trav_xy)).knn(np.ascontiguousarray(self.obstacles_xy[queried]), 1)
+            nearest_idx, nearest_dist = np.zeros(old.size, dtype=np.int64), np.full(old.size, np.inf)
+            nearest_idx[queried], nearest_dist[queried] = idx[:, 0], dist[:, 0]
+        if self.revise_reach > 0:  # inferred points are decided below, by their own rule
+            seen_closer |= (nearest_dist <= self.revise_reach) & (trav_range[nearest_idx] <= closer)
         if inferred.size:
             # An inferred hazard borders the ground that was seen (the crest before a dark strip, the
             # shore of a patch of lost rays), so ground in its cell proves nothing: only a return at
             # the point itself, from no farther (``inferred_ratio``), overrules it.
-            idx, dist = _core.KdTree(np.ascontiguousarray(trav_xy)).knn(np.ascontiguousarray(self.obstacles_xy[inferred]), 1)
-            at_point = (dist[:, 0] <= self.inferred_reach) & (
-                trav_range[idx[:, 0]] <= self.inferred_ratio * self.obstacle_range[inferred])
+            at_point = (nearest_dist[inferred] <= self.inferred_reach) & (
+                trav_range[nearest_idx[inferred]] <= self.inferred_ratio * self.obstacle_range[inferred])
             seen_closer[inferred] = at_point
         if new_obstacles_xy.shape[0]:
             seen_closer &= ~np.isin(old, self._cells(new_obstacles_xy))
@@ -195,12 +195,9 @@ class TraversabilityMap:
         """
         if xyz.shape[0] == 0:
             return
-        keys = np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)])
-        z = np.concatenate([self._floor_z, xyz[:, 2]])
-        order = np.argsort(keys, kind="stable")
-        keys, z = keys[order], z[order]
-        self._floor_keys, first = np.unique(keys, return_index=True)
-        self._floor_z = np.minimum.reduceat(z, first)
+        self._floor_keys, self._floor_z = _min_per_key(
+            np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)]),
+            np.concatenate([self._floor_z, xyz[:, 2]]))
 
     def step_points(self) -> np.ndarray:
         """Centres of the floor cells (`_add_floor`) more than ``step_height`` above or below a neighbour's.
@@ -304,3 +301,10 @@ class TraversabilityMap:
         free = self.obstacle_tree().segment_free(np.ascontiguousarray(p[:-1]), np.ascontiguousarray(p[1:]), radius)
         supported = ~np.isnan(self.support().query(p))
         return bool(np.all(free) and np.all(supported))
+
+
+def _min_per_key(keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ``keys`` (ascending) and the smallest of the ``values`` that share each."""
+    order = np.argsort(keys, kind="stable")
+    unique, first = np.unique(keys[order], return_index=True)
+    return unique, np.minimum.reduceat(values[order], first)
