@@ -18,6 +18,7 @@ goals reached, zero collisions.
 reaches when the classifier makes no mistake (a diagnostic row, not the target).
 
     python benches/bench_navigation.py [--tasks 100] [--seed 0] [--model tenext|tenext-sim|geometric|truth] [--workers 2]
+        [--only K ...] [--max-replans 80]
 """
 
 from __future__ import annotations
@@ -209,9 +210,10 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
         yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, float, float]) -> tuple[tuple, str]:
+def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, float, float, int]) -> tuple[tuple, str]:
     """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier, floor, reach = job
+    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier, floor, reach, \
+        max_replans = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
@@ -221,7 +223,7 @@ def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, flo
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
                    LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise,
                               max_iterations=max_iterations, step_height=step_height, frontier_probe=frontier,
-                              revise_floor=floor, revise_reach=reach),
+                              revise_floor=floor, revise_reach=reach, max_replans=max_replans),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
@@ -262,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
                          "whatever the cell (0: off; default %(default)s)")
     ap.add_argument("--max-iterations", type=int, default=LoopParams.max_iterations,
                     help="the planner's iteration cap per plan (default %(default)s)")
+    ap.add_argument("--max-replans", type=int, default=LoopParams.max_replans,
+                    help="re-plans per task before the loop gives up (default %(default)s)")
     ap.add_argument("--step-height", type=float, default=LoopParams.step_height,
                     help="floor cells this much (m) above or below a neighbour are obstacles (0: off; default %(default)s)")
     ap.add_argument("--frontier-probe", type=float, default=LoopParams.frontier_probe,
@@ -274,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     workers = max(1, args.workers)
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
     jobs = ((task, band, args.revise_cell, args.max_iterations, args.step_height, args.frontier_probe, args.revise_floor,
-             args.revise_reach)
+             args.revise_reach, args.max_replans)
             for task in _tasks(args))
     pool = None
     if workers > 1:
@@ -291,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
           f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m "
           f"(floor {args.revise_floor} m, reach {args.revise_reach} m), "
-          f"step height {args.step_height} m, frontier probe {args.frontier_probe} m, {workers} worker(s)")
+          f"step height {args.step_height} m, frontier probe {args.frontier_probe} m, "
+          f"at most {args.max_replans} re-plans, {workers} worker(s)")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
     rows = []

@@ -31,6 +31,14 @@ fn main() {
         total += ms;
         println!("conv k7 C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
     }
+    let m3 = kernel_map(&c, &c, 3).unwrap();
+    let plan3 = ConvPlan::new(&m3.in_idx, &m3.out_idx, &m3.offset_ptr, n, n).unwrap();
+    for ch in [8usize, 16, 24, 32, 64] {
+        let x = rv(n * ch);
+        let w = rv(27 * ch * ch);
+        let ms = median_ms(reps, || { std::hint::black_box(plan3.forward(&x, &w, ch, ch).unwrap()); });
+        println!("conv k3 C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m3.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
+    }
     // the stem (5^3, 1 -> 32) and B1's 7^3 8 -> 8 conv at tensor stride 2
     let m5 = kernel_map(&c, &c, 5).unwrap();
     let plan5 = ConvPlan::new(&m5.in_idx, &m5.out_idx, &m5.offset_ptr, n, n).unwrap();

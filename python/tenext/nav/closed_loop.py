@@ -111,6 +111,10 @@ class LoopParams:
     (`TraversabilityMap.step_points`). 0, the default, switches it off: at 0.28 m it avoided 4 of
     the bench's 8 collisions on steep-slope rims, but grass tips beside bare ground made false steps
     that closed passages (24 goals instead of 28 on the first 59 tasks, with the frontier on).
+    ``max_replans``: the loop gives up after this many re-plans (a partial path toward unseen
+    space is re-planned at every look, every ``resense_every`` metres). 80 since session 21: with
+    40, the bench's task 27 (reachable) swung between two ways round until the cap and was reached
+    with 61; the loop is the same up to the 40th re-plan, so only tasks that met the cap change.
     """
 
     robot_radius: float = 0.3
@@ -121,7 +125,7 @@ class LoopParams:
     seed: int = 0
     shortcut: bool = True
     resense_every: float = 2.0
-    max_replans: int = 40
+    max_replans: int = 80
     max_control_steps: int = 8_000
     threshold: float = 0.5
     height_band: tuple[float, float] | None = None
