@@ -1,5 +1,5 @@
-//! GFLOP/s of the fused convolution and linear kernels at TE-NeXt's widths, one thread (for tuning
-//! the register tiles). Usage: convk [threads] [reps]
+//! GFLOP/s of the fused convolution and linear kernels at TE-NeXt's widths and of the conv grid's
+//! 3^3 convs, one thread by default (for tuning the register tiles). Usage: convk [threads] [reps]
 use std::time::Instant;
 use tenext_core::*;
 
