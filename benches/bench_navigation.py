@@ -210,10 +210,9 @@ def _tasks(args: argparse.Namespace) -> Iterator[Task]:
         yield k, scene_seed, scene, start, goal, yaw, grid_path_length(free, axis, start, goal)
 
 
-def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, float, float, int]) -> tuple[tuple, str]:
-    """One closed-loop task: (summary row, printed line)."""
-    (k, scene_seed, scene, start, goal, yaw, grid_len), band, revise, max_iterations, step_height, frontier, floor, reach, \
-        max_replans = job
+def _run_one(job: tuple[Task, dict[str, Any]]) -> tuple[tuple, str]:
+    """One closed-loop task, with the command line's `LoopParams` fields: (summary row, printed line)."""
+    (k, scene_seed, scene, start, goal, yaw, grid_len), loop = job
     reachable = math.isfinite(grid_len)
     t0 = time.perf_counter()
     classify = _CLASSIFY
@@ -221,9 +220,7 @@ def _run_one(job: tuple[Task, tuple[float, float], float, int, float, float, flo
         scene = LabelledScene(scene)
         classify = scene.classify
     res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
-                   LoopParams(threshold=_THRESHOLD, seed=k, height_band=band, revise_cell=revise,
-                              max_iterations=max_iterations, step_height=step_height, frontier_probe=frontier,
-                              revise_floor=floor, revise_reach=reach, max_replans=max_replans),
+                   LoopParams(threshold=_THRESHOLD, seed=k, **loop),
                    sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
@@ -277,9 +274,10 @@ def main(argv: list[str] | None = None) -> int:
     band = (float(args.height_band[0]), float(args.height_band[1]))
     workers = max(1, args.workers)
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
-    jobs = ((task, band, args.revise_cell, args.max_iterations, args.step_height, args.frontier_probe, args.revise_floor,
-             args.revise_reach, args.max_replans)
-            for task in _tasks(args))
+    loop = dict(height_band=band, revise_cell=args.revise_cell, revise_floor=args.revise_floor, revise_reach=args.revise_reach,
+                max_iterations=args.max_iterations, max_replans=args.max_replans, step_height=args.step_height,
+                frontier_probe=args.frontier_probe)
+    jobs = ((task, loop) for task in _tasks(args))
     pool = None
     if workers > 1:
         import multiprocessing

@@ -143,12 +143,7 @@ def spconv_tenext(sp, model: nn.Module) -> nn.Module:  # noqa: ANN001
 def _median_ms(fn, runs: int, warmup: int = 3) -> float:  # noqa: ANN001
     for _ in range(warmup):
         fn()
-    t = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        t.append(1e3 * (time.perf_counter() - t0))
-    return statistics.median(t)
+    return statistics.median(_timed_ms(fn) for _ in range(runs))
 
 
 def paired_warm_rounds(ours, ours_threads: int, peer, rounds: int) -> tuple[list[float], list[float]]:  # noqa: ANN001

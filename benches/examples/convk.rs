@@ -19,25 +19,22 @@ fn main() {
     let pts: Vec<[f32; 3]> = b.chunks_exact(16).map(|r| { let f = |i: usize| f32::from_le_bytes(r[i..i + 4].try_into().unwrap()); [f(0), f(4), f(8)] }).collect();
     let c = voxelize(&pts, [0.2; 3]).unwrap().coords;
     let n = c.len();
-    let m = kernel_map(&c, &c, 7).unwrap();
-    let plan = ConvPlan::new(&m.in_idx, &m.out_idx, &m.offset_ptr, n, n).unwrap();
     let mut rng = tenext_core::test_utils::Lcg::new(1);
     let mut rv = |len: usize| -> Vec<f32> { (0..len).map(|_| (rng.next() % 1000) as f32 / 1000.0 - 0.5).collect() };
     let mut total = 0.0;
-    for ch in [8usize, 16, 24, 32, 64] {
-        let x = rv(n * ch);
-        let w = rv(343 * ch * ch);
-        let ms = median_ms(reps, || { std::hint::black_box(plan.forward(&x, &w, ch, ch).unwrap()); });
-        total += ms;
-        println!("conv k7 C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
-    }
-    let m3 = kernel_map(&c, &c, 3).unwrap();
-    let plan3 = ConvPlan::new(&m3.in_idx, &m3.out_idx, &m3.offset_ptr, n, n).unwrap();
-    for ch in [8usize, 16, 24, 32, 64] {
-        let x = rv(n * ch);
-        let w = rv(27 * ch * ch);
-        let ms = median_ms(reps, || { std::hint::black_box(plan3.forward(&x, &w, ch, ch).unwrap()); });
-        println!("conv k3 C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m3.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
+    // TE-NeXt's 7^3 block convs (in the total), then the conv grid's 3^3 ones
+    for k in [7u32, 3] {
+        let m = kernel_map(&c, &c, k).unwrap();
+        let plan = ConvPlan::new(&m.in_idx, &m.out_idx, &m.offset_ptr, n, n).unwrap();
+        for ch in [8usize, 16, 24, 32, 64] {
+            let x = rv(n * ch);
+            let w = rv(m.offsets.len() * ch * ch);
+            let ms = median_ms(reps, || { std::hint::black_box(plan.forward(&x, &w, ch, ch).unwrap()); });
+            if k == 7 {
+                total += ms;
+            }
+            println!("conv k{k} C={ch:>3}: {ms:7.2} ms  {:5.1} GFLOP/s", 2.0 * m.in_idx.len() as f64 * (ch * ch) as f64 / ms / 1e6);
+        }
     }
     // the stem (5^3, 1 -> 32) and B1's 7^3 8 -> 8 conv at tensor stride 2
     let m5 = kernel_map(&c, &c, 5).unwrap();
