@@ -11,6 +11,7 @@ import tenext
 import torch
 from tenext import _core, ops
 from tenext.sparse import conv as sconv
+from tenext.sparse import ops as sparse_ops
 from tenext.sparse.conv import MapTensors, set_conv_backend, sparse_conv
 
 SCAN = Path(__file__).resolve().parents[1].parent / "shared/data/real/semantickitti/seq00_000000_mini-kitti/000000.bin"
@@ -45,7 +46,17 @@ def _maps() -> list[tuple[str, MapTensors, int]]:
     out.append(("down2", MapTensors.from_map(km, n_out=len(coarse), n_in=len(c)), len(c)))
     up = ops.kernel_map(coarse, c, 2, transposed=True)
     out.append(("up2", MapTensors.from_map(up, n_out=len(c), n_in=len(coarse)), len(coarse)))
+    # shuffled rows through `kernel_map_plan`: the dense 7^3 map runs in sorted order (features
+    # gathered, rows written back), the sparser 3^3 one in caller order
+    cs = _shuffled(c)
+    for k in (3, 7):
+        ptr, plan = sparse_ops.kernel_map_plan(cs, cs, k)
+        out.append((f"shuffled{k}", MapTensors.from_plan(ptr, plan, n_out=len(cs)), len(cs)))
     return out
+
+
+def _shuffled(c: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(c[np.random.default_rng(5).permutation(len(c))])
 
 
 MAPS = _maps()
@@ -115,6 +126,26 @@ def test_bitwise_identical_at_one_and_two_threads(name: str, m: MapTensors, n_in
     for r in runs[1:]:
         for a, b in zip(runs[0], r, strict=True):
             assert torch.equal(a, b)
+
+
+def test_dense_maps_of_unsorted_rows_run_in_sorted_order() -> None:
+    """Which plans take the sorted order, and that it is the same convolution, bit for bit."""
+    c = _coords()
+    cs = _shuffled(c)
+    g = torch.Generator().manual_seed(9)
+    for k, rows, want in ((7, cs, True), (3, cs, False), (7, c, False)):
+        ptr, plan = sparse_ops.kernel_map_plan(rows, rows, k)
+        assert plan.sorted_order == want, (k, want)
+        km = ops.kernel_map(rows, rows, k)
+        np.testing.assert_array_equal(ptr, km.offset_ptr)
+        in_idx, out_idx = plan.pairs()
+        np.testing.assert_array_equal(in_idx, km.in_idx)
+        np.testing.assert_array_equal(out_idx, km.out_idx)
+        caller = _core.ConvPlan(km.in_idx, km.out_idx, km.offset_ptr, len(rows), len(rows))
+        x = torch.randn(len(rows), 16, generator=g).numpy()
+        w = (torch.randn(k**3, 16, 16, generator=g) / 16).numpy()
+        np.testing.assert_array_equal(plan.forward(x, w), caller.forward(x, w))
+        np.testing.assert_array_equal(plan.backward_features(x, w), caller.backward_features(x, w))
 
 
 def test_backend_selection(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -130,6 +130,9 @@ class ConvPlan:
     def n_offsets(self) -> int: ...
     @property
     def n_pairs(self) -> int: ...
+    @property
+    def sorted_order(self) -> bool:
+        """Whether the plan runs in the coordinate sets' sorted order (a dense map of unsorted rows)."""
     def forward(
         self,
         feats: npt.NDArray[np.float32],

@@ -14,7 +14,7 @@
 //! `(N_out, C_out)`, all row-major `f32`.
 
 use crate::error::{check_matrix_len, Error, Result};
-use crate::kernel_map::KernelMap;
+use crate::kernel_map::{KernelMap, OrderedMap};
 use crate::parallel;
 use crate::dense::RowNorm;
 use crate::simd::{self, Isa};
@@ -68,11 +68,21 @@ pub struct ConvPlan {
     n_out: usize,
     n_offsets: usize,
     offset_ptr: Vec<usize>,
-    /// By output row (forward).
+    /// By output position (forward). Positions are caller rows, except for a plan in the
+    /// coordinate sets' sorted order ([`ConvPlan::from_ordered_map`]), whose positions on a side
+    /// with a permutation are that set's sorted positions: its features are gathered into sorted
+    /// order first, and each finished output row is written to its caller row.
     fwd: Blocked,
-    /// By input row (feature gradient): built on the first backward call, since inference never
-    /// needs it and it costs a full re-sort of the map.
+    /// Output position -> caller output row (a sorted-order plan whose output rows were unsorted).
+    out_perm: Option<parallel::Permutation>,
+    /// Input position -> caller input row (likewise for the input rows).
+    in_perm: Option<parallel::Permutation>,
+    /// By input position (feature gradient): built on the first backward call, since inference
+    /// never needs it and it costs a full re-sort of the map.
     bwd: std::sync::OnceLock<Result<Blocked>>,
+    /// With a permutation: the map in the caller's rows and order ([`ConvPlan::pairs`]), built on
+    /// first use.
+    caller_pairs: std::sync::OnceLock<(Vec<u32>, Vec<u32>)>,
 }
 
 fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
@@ -170,26 +180,51 @@ fn block_rows(n_pairs: usize, n_offsets: usize, n_dst: usize) -> usize {
     b
 }
 
+/// Every pair sorted by (offset, destination), and the first (offset, destination) that two pairs
+/// share, if any: one stable radix sort of all pairs instead of a comparison sort per offset (the
+/// by-input layout of every map, and the caller-order map of a plan in sorted order).
+fn sort_by_offset_and_dst(src: &[u32], dst: &[u32], offset_ptr: &[usize]) -> (Vec<u32>, Vec<u32>, Option<(u64, u64)>) {
+    let mut keys = vec![0u64; dst.len()];
+    for k in 0..offset_ptr.len() - 1 {
+        for p in offset_ptr[k]..offset_ptr[k + 1] {
+            keys[p] = ((k as u64) << 36) | dst[p] as u64;
+        }
+    }
+    let order = crate::sort::argsort(&keys);
+    let repeated = order.keys.windows(2).find(|w| w[0] == w[1]).map(|w| (w[0] >> 36, w[0] & ((1 << 36) - 1)));
+    let src = order.perm.iter().map(|&p| src[p as usize]).collect();
+    let dst = order.keys.iter().map(|&key| (key & ((1 << 36) - 1)) as u32).collect();
+    (src, dst, repeated)
+}
+
+/// `perm[v]` for every `v` in `values` (in parallel).
+fn through(perm: &[u32], values: &[u32]) -> Vec<u32> {
+    parallel::map_chunks(values, |&v| perm[v as usize])
+}
+
+/// `(n, c)` row-major rows in the order of their positions: row `s` of the result is row
+/// `perm[s]` of `x` (borrowed unchanged without a permutation).
+fn gathered<'a>(x: &'a [f32], c: usize, perm: Option<&parallel::Permutation>) -> std::borrow::Cow<'a, [f32]> {
+    let Some(perm) = perm else { return std::borrow::Cow::Borrowed(x) };
+    let rows = perm.as_slice();
+    let chunk = parallel::chunk_len(rows.len(), 1024);
+    std::borrow::Cow::Owned(parallel::zeroed_chunks(rows.len() * c, chunk * c, |t, out| {
+        for (dst, &r) in out.chunks_exact_mut(c.max(1)).zip(&rows[t * chunk..]) {
+            dst.copy_from_slice(&x[r as usize * c..(r as usize + 1) * c]);
+        }
+    }))
+}
+
 impl Blocked {
     /// Sorts every offset's pairs by destination (stable; a no-op for maps from [`crate::kernel_map`])
     /// and cuts them into segments per block of destination rows.
     fn build(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
         if !ascending_per_offset(&dst, offset_ptr) {
-            // One stable radix sort of all pairs by (offset, destination) instead of a comparison
-            // sort per offset: the by-input layout of every map takes this path.
-            let mut keys = vec![0u64; dst.len()];
-            for k in 0..offset_ptr.len() - 1 {
-                for p in offset_ptr[k]..offset_ptr[k + 1] {
-                    keys[p] = ((k as u64) << 36) | dst[p] as u64;
-                }
-            }
-            let order = crate::sort::argsort(&keys);
-            if let Some(w) = order.keys.windows(2).find(|w| w[0] == w[1]) {
-                let (k, row) = (w[0] >> 36, w[0] & ((1 << 36) - 1));
+            let repeated;
+            (src, dst, repeated) = sort_by_offset_and_dst(&src, &dst, offset_ptr);
+            if let Some((k, row)) = repeated {
                 return Err(Error::invalid(format!("the kernel map has two pairs with {dst_name} row {row} at offset {k}")));
             }
-            src = order.perm.iter().map(|&p| src[p as usize]).collect();
-            dst = order.keys.iter().map(|&key| (key & ((1 << 36) - 1)) as u32).collect();
         }
         let k_count = offset_ptr.len() - 1;
         let rows_per_block = block_rows(src.len(), k_count, n_dst);
@@ -234,33 +269,45 @@ impl Blocked {
     }
 
     /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`;
-    /// then, if given, `norm` on every row of the block while it is in cache.
-    fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: Option<&RowNorm<'_>>) -> Vec<f32> {
+    /// then, if given, `norm` on every row of the block while it is in cache. With `rows`
+    /// (destination position -> output row, a permutation), position `d`'s row is written to
+    /// output row `rows[d]`.
+    #[allow(clippy::too_many_arguments)]
+    fn run(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: Option<&RowNorm<'_>>, rows: Option<&parallel::Permutation>) -> Vec<f32> {
         if cb == 0 || self.n_dst == 0 {
             return vec![0.0; self.n_dst * cb];
         }
-        parallel::zeroed_chunks(self.n_dst * cb, self.rows_per_block * cb, |b, block| {
+        let fill = |b: usize, block: &mut [f32]| {
             self.accumulate_block(isa, a, ca, w, cb, b, block);
             if let Some(nm) = norm {
                 simd::norm_act_rows(isa, nm.act, None, cb, nm.gamma, nm.beta, nm.eps, None, block);
             }
-        })
+        };
+        match rows {
+            None => parallel::zeroed_chunks(self.n_dst * cb, self.rows_per_block * cb, fill),
+            Some(rows) => parallel::scattered_blocks2(rows, self.rows_per_block, cb, 0, |b, block, _| fill(b, block)).0,
+        }
     }
 
     /// [`run`](Self::run) with `norm`, then `then` on each normalised block: both outputs.
     #[allow(clippy::too_many_arguments)]
-    fn run_then(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: &RowNorm<'_>, then: &ThenLinear<'_>) -> (Vec<f32>, Vec<f32>) {
+    fn run_then(&self, isa: Isa, a: &[f32], ca: usize, w: &[f32], cb: usize, norm: &RowNorm<'_>, then: &ThenLinear<'_>, rows: Option<&parallel::Permutation>)
+                -> (Vec<f32>, Vec<f32>) {
         if cb == 0 || self.n_dst == 0 || then.c == 0 {
-            let h = self.run(isa, a, ca, w, cb, Some(norm));
+            let h = self.run(isa, a, ca, w, cb, Some(norm), rows);
             return (h, vec![0.0; self.n_dst * then.c]);
         }
-        parallel::zeroed_chunks2(self.n_dst * cb, self.rows_per_block * cb, self.n_dst * then.c, self.rows_per_block * then.c, |b, block, next| {
+        let fill = |b: usize, block: &mut [f32], next: &mut [f32]| {
             self.accumulate_block(isa, a, ca, w, cb, b, block);
             simd::norm_act_rows(isa, norm.act, None, cb, norm.gamma, norm.beta, norm.eps, None, block);
             let src: Vec<u32> = (0..(block.len() / cb) as u32).collect();
             let part = [crate::dense::LinearPart { x: block, c_in: cb, weight: then.weight }];
             crate::dense::linear_block(isa, &part, &src, then.c, then.bias, then.norm.as_ref(), None, None, next);
-        })
+        };
+        match rows {
+            None => parallel::zeroed_chunks2(self.n_dst * cb, self.rows_per_block * cb, self.n_dst * then.c, self.rows_per_block * then.c, fill),
+            Some(rows) => parallel::scattered_blocks2(rows, self.rows_per_block, cb, then.c, fill),
+        }
     }
 
     /// Block `b`'s rows of the product (`block` zeroed): every segment, offsets in ascending order.
@@ -335,15 +382,81 @@ impl ConvPlan {
         Self::from_rows(src, dst, offset_ptr, n_in, n_out)
     }
 
+    /// The plan of a map in the coordinate sets' sorted order ([`crate::kernel_map_ordered`]): the
+    /// same convolution as [`from_map`](Self::from_map) of the caller-order map, bitwise for the
+    /// forward and the feature gradient (each row still sums its offsets in ascending order); the
+    /// weight gradient sums each offset's pairs in sorted order, so its rounding may differ. The
+    /// features are gathered into sorted order and each block of sorted positions writes its
+    /// finished rows to their caller rows, so a block reads neighbouring voxels from neighbouring
+    /// rows wherever the caller's rows put them.
+    ///
+    /// Errors: as [`from_map`](Self::from_map), and a permutation of the wrong length or with a
+    /// repeated row.
+    ///
+    /// ```
+    /// use tenext_core::{kernel_map, kernel_map_ordered, ConvPlan, KernelMapParams};
+    /// // a 3 x 3 x 3 block of voxels in descending order (a dense map: kept in sorted order)
+    /// let mut c: Vec<[i32; 4]> = (0..27).map(|i| [0, i / 9, i / 3 % 3, i % 3]).collect();
+    /// c.reverse();
+    /// let ordered = ConvPlan::from_ordered_map(kernel_map_ordered(&c, &c, KernelMapParams::new(3)).unwrap(), 27, 27).unwrap();
+    /// let caller = ConvPlan::from_map(kernel_map(&c, &c, 3).unwrap(), 27, 27).unwrap();
+    /// let (x, w): (Vec<f32>, Vec<f32>) = ((0..27).map(|i| i as f32).collect(), (0..27).map(|k| k as f32 / 8.0).collect());
+    /// assert_eq!(ordered.forward(&x, &w, 1, 1).unwrap(), caller.forward(&x, &w, 1, 1).unwrap());
+    /// assert_eq!(ordered.pairs(), caller.pairs());
+    /// ```
+    pub fn from_ordered_map(map: OrderedMap, n_in: usize, n_out: usize) -> Result<ConvPlan> {
+        let OrderedMap { in_pos, out_pos, offset_ptr, out_perm, in_perm, .. } = map;
+        let offset_ptr = check_plan_args(in_pos.len(), out_pos.len(), &offset_ptr, n_in, n_out)?;
+        let checked = |perm: Option<Vec<u32>>, n: usize, what: &str| -> Result<Option<parallel::Permutation>> {
+            let Some(p) = perm else { return Ok(None) };
+            let len = p.len();
+            match parallel::Permutation::new(p) {
+                Some(p) if len == n => Ok(Some(p)),
+                _ => Err(Error::invalid(format!("{what} must be a permutation of the {n} rows (got {len} values)"))),
+            }
+        };
+        let (out_perm, in_perm) = (checked(out_perm, n_out, "out_perm")?, checked(in_perm, n_in, "in_perm")?);
+        let src = into_rows(in_pos, n_in, "in_pos")?;
+        let dst = into_rows(out_pos, n_out, "out_pos")?;
+        let mut plan = Self::from_rows(src, dst, offset_ptr, n_in, n_out)?;
+        plan.out_perm = out_perm;
+        plan.in_perm = in_perm;
+        Ok(plan)
+    }
+
     fn from_rows(src: Vec<u32>, dst: Vec<u32>, offset_ptr: Vec<usize>, n_in: usize, n_out: usize) -> Result<ConvPlan> {
         let fwd = Blocked::build(src, dst, &offset_ptr, n_out, "output")?;
-        Ok(ConvPlan { n_in, n_out, n_offsets: offset_ptr.len() - 1, offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
+        Ok(ConvPlan {
+            n_in,
+            n_out,
+            n_offsets: offset_ptr.len() - 1,
+            offset_ptr,
+            fwd,
+            out_perm: None,
+            in_perm: None,
+            bwd: std::sync::OnceLock::new(),
+            caller_pairs: std::sync::OnceLock::new(),
+        })
     }
 
     /// Input and output row of every pair, grouped by offset and ascending by output row within
-    /// each (a map's own order).
+    /// each (a map's own order; a plan in sorted order builds this on first use).
     pub fn pairs(&self) -> (&[u32], &[u32]) {
-        (&self.fwd.src, &self.fwd.dst)
+        if self.out_perm.is_none() && self.in_perm.is_none() {
+            return (&self.fwd.src, &self.fwd.dst);
+        }
+        let (src, dst) = self.caller_pairs.get_or_init(|| {
+            let rows = |perm: &Option<parallel::Permutation>, pos: &[u32]| perm.as_ref().map_or_else(|| pos.to_vec(), |p| through(p.as_slice(), pos));
+            let (src, dst) = (rows(&self.in_perm, &self.fwd.src), rows(&self.out_perm, &self.fwd.dst));
+            if self.out_perm.is_none() {
+                return (src, dst); // already ascending by caller output row
+            }
+            // positions are distinct within an offset and the permutation is one-to-one, so no
+            // two pairs of one offset share a caller row
+            let (src, dst, _) = sort_by_offset_and_dst(&src, &dst, &self.offset_ptr);
+            (src, dst)
+        });
+        (src, dst)
     }
 
     /// The pointer array of [`pairs`](Self::pairs): offset `k` holds pairs `offset_ptr[k]..offset_ptr[k + 1]`.
@@ -401,9 +514,24 @@ impl ConvPlan {
         }
         // a subset of the pairs repeats no destination its superset did not
         let fwd = Blocked { rows_per_block: p.rows_per_block, n_dst: p.n_dst, block_ptr, seg_k, seg_lo, seg_hi, src, dst, dst_once: p.dst_once };
-        Ok(ConvPlan { n_in: self.n_in, n_out: self.n_out, n_offsets: rows.len(), offset_ptr, fwd, bwd: std::sync::OnceLock::new() })
+        Ok(ConvPlan {
+            n_in: self.n_in,
+            n_out: self.n_out,
+            n_offsets: rows.len(),
+            offset_ptr,
+            fwd,
+            out_perm: self.out_perm.clone(),
+            in_perm: self.in_perm.clone(),
+            bwd: std::sync::OnceLock::new(),
+            caller_pairs: std::sync::OnceLock::new(),
+        })
     }
 
+    /// Whether the plan runs in a coordinate set's sorted order ([`from_ordered_map`](Self::from_ordered_map)
+    /// of unsorted rows): its features are gathered into that order and its rows written back.
+    pub fn sorted_order(&self) -> bool {
+        self.out_perm.is_some() || self.in_perm.is_some()
+    }
     /// Number of input rows.
     pub fn n_in(&self) -> usize {
         self.n_in
@@ -439,7 +567,8 @@ impl ConvPlan {
     pub fn forward(&self, feats: &[f32], weight: &[f32], c_in: usize, c_out: usize) -> Result<Vec<f32>> {
         check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
         self.check_weight(weight, c_in, c_out)?;
-        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, None))
+        let feats = gathered(feats, c_in, self.in_perm.as_ref());
+        Ok(self.fwd.run(Isa::detect(), &feats, c_in, weight, c_out, None, self.out_perm.as_ref()))
     }
 
     /// [`forward`](Self::forward), then `norm` (LayerNorm + activation) on every output row, fused
@@ -457,7 +586,8 @@ impl ConvPlan {
         check_matrix_len("feats", feats.len(), self.n_in, c_in)?;
         self.check_weight(weight, c_in, c_out)?;
         crate::dense::check_norm(norm, c_out)?;
-        Ok(self.fwd.run(Isa::detect(), feats, c_in, weight, c_out, Some(norm)))
+        let feats = gathered(feats, c_in, self.in_perm.as_ref());
+        Ok(self.fwd.run(Isa::detect(), &feats, c_in, weight, c_out, Some(norm), self.out_perm.as_ref()))
     }
 
     /// [`forward_norm`](Self::forward_norm), then `then` (a Linear, optionally LayerNorm +
@@ -487,7 +617,8 @@ impl ConvPlan {
             crate::dense::check_norm(nm, then.c)?;
         }
         crate::error::rows_times("then output", self.n_out, then.c)?;
-        Ok(self.fwd.run_then(Isa::detect(), feats, c_in, weight, c_out, norm, then))
+        let feats = gathered(feats, c_in, self.in_perm.as_ref());
+        Ok(self.fwd.run_then(Isa::detect(), &feats, c_in, weight, c_out, norm, then, self.out_perm.as_ref()))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `feats`:
@@ -517,7 +648,8 @@ impl ConvPlan {
             .get_or_init(|| Blocked::build(self.fwd.dst.clone(), self.fwd.src.clone(), &self.offset_ptr, self.n_in, "input"))
             .as_ref()
             .map_err(Clone::clone)?;
-        Ok(bwd.run(Isa::detect(), grad_out, c_out, &wt, c_in, None))
+        let grad_out = gathered(grad_out, c_out, self.out_perm.as_ref());
+        Ok(bwd.run(Isa::detect(), &grad_out, c_out, &wt, c_in, None, self.in_perm.as_ref()))
     }
 
     /// The gradient of [`forward`](Self::forward) with respect to `weight`:
@@ -548,6 +680,8 @@ impl ConvPlan {
                 p = q;
             }
         }
+        let (feats, grad_out) = (gathered(feats, c_in, self.in_perm.as_ref()), gathered(grad_out, c_out, self.out_perm.as_ref()));
+        let (feats, grad_out) = (&feats[..], &grad_out[..]);
         let (src, dst) = (&self.fwd.src, &self.fwd.dst);
         let partials = parallel::map_tasks(tasks.len(), |t| {
             let (_, lo, hi) = tasks[t];
@@ -642,6 +776,97 @@ mod tests {
         for (j, (&g, &w)) in got.iter().zip(want).enumerate() {
             assert!((g as f64 - w).abs() <= 1e-5 * scale + 1e-5 * w.abs(), "{what}[{j}]: {g} vs {w}");
         }
+    }
+
+    /// A scan's voxels in shuffled rows, and a coarser shuffled set of them.
+    fn shuffled_sets(seed: u64) -> (Vec<[i32; 4]>, Vec<[i32; 4]>) {
+        let mut rng = Lcg::new(seed);
+        let mut shuffle = |mut c: Vec<[i32; 4]>| {
+            for i in (1..c.len()).rev() {
+                c.swap(i, rng.next() as usize % (i + 1));
+            }
+            c
+        };
+        let fine = crate::voxelize(&lidar_like_scan(seed, 6000, 20.0), [0.3; 3]).unwrap().coords;
+        let coarse = crate::downsample(&fine, 2, 1).unwrap().coords;
+        (shuffle(fine), shuffle(coarse))
+    }
+
+    #[test]
+    fn a_plan_in_sorted_order_equals_the_caller_order_plan() {
+        use crate::{kernel_map_with_params, KernelMapParams};
+        let (fine, coarse) = shuffled_sets(11);
+        let mut sorted = fine.clone();
+        sorted.sort_unstable();
+        let (ci, co) = (5, 7);
+        let mut rng = Lcg::new(3);
+        // submanifold (shared permutation), strided down (two sets), transposed up, sorted rows
+        type Coords<'a> = &'a [[i32; 4]];
+        let cases: [(Coords, Coords, KernelMapParams); 5] = [
+            (&fine, &fine, KernelMapParams::new(3)),
+            (&fine, &fine, KernelMapParams::new(5)),
+            (&fine, &coarse, KernelMapParams::new(3)),
+            (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(2) }),
+            (&sorted, &sorted, KernelMapParams::new(3)),
+        ];
+        for (t, (a, b, p)) in cases.into_iter().enumerate() {
+            let (n_in, n_out) = (a.len(), b.len());
+            let ordered = crate::kernel_map::kernel_map_sorted_from(a, b, p, 0).unwrap();
+            // the even-kernel up-step is read off its lattice in caller order; sorted rows need no
+            // permutation
+            assert_eq!(ordered.out_perm.is_some(), t < 3, "case {t}: a permutation exactly when the search ran on unsorted rows");
+            let caller = ConvPlan::from_map(kernel_map_with_params(a, b, p).unwrap(), n_in, n_out).unwrap();
+            let plan = ConvPlan::from_ordered_map(ordered, n_in, n_out).unwrap();
+            assert_eq!(plan.pairs(), caller.pairs(), "case {t}: the caller-order map");
+            let k = plan.n_offsets();
+            let (x, w, dy) = (rand_vec(&mut rng, n_in * ci), rand_vec(&mut rng, k * ci * co), rand_vec(&mut rng, n_out * co));
+            let gamma: Vec<f32> = (0..co).map(|j| 1.0 + j as f32 / 10.0).collect();
+            let beta = vec![0.25f32; co];
+            let norm = crate::dense::RowNorm { gamma: &gamma, beta: &beta, eps: 1e-5, act: crate::dense::Activation::Gelu };
+            let tw = rand_vec(&mut rng, co * 3);
+            let then = ThenLinear { weight: &tw, c: 3, bias: None, norm: None };
+            for threads in [1, 2] {
+                crate::set_num_threads(threads);
+                // each row sums its offsets in ascending order either way: bitwise the same
+                assert_eq!(plan.forward(&x, &w, ci, co).unwrap(), caller.forward(&x, &w, ci, co).unwrap(), "case {t}: forward");
+                assert_eq!(plan.forward_norm(&x, &w, ci, co, &norm).unwrap(), caller.forward_norm(&x, &w, ci, co, &norm).unwrap(), "case {t}");
+                assert_eq!(plan.forward_norm_then(&x, &w, ci, co, &norm, &then).unwrap(),
+                           caller.forward_norm_then(&x, &w, ci, co, &norm, &then).unwrap(), "case {t}: then");
+                assert_eq!(plan.backward_features(&dy, &w, ci, co).unwrap(), caller.backward_features(&dy, &w, ci, co).unwrap(), "case {t}: dx");
+                // the weight gradient sums each offset's pairs in another order: equal up to rounding
+                let c = Case {
+                    in_idx: caller.pairs().0.iter().map(|&v| v as i32).collect(),
+                    out_idx: caller.pairs().1.iter().map(|&v| v as i32).collect(),
+                    ptr: caller.offset_ptr().iter().map(|&v| v as i64).collect(),
+                    n_in,
+                    n_out,
+                };
+                let (_, _, dw) = naive(&c, &x, &w, ci, co, &dy);
+                close(&plan.backward_weight(&x, &dy, ci, co).unwrap(), &dw, "ordered dw");
+            }
+            let sub = plan.sub_kernel(&[0, k / 2]).unwrap();
+            let sub_caller = caller.sub_kernel(&[0, k / 2]).unwrap();
+            let w2 = &w[..2 * ci * co];
+            assert_eq!(sub.forward(&x, w2, ci, co).unwrap(), sub_caller.forward(&x, w2, ci, co).unwrap(), "case {t}: sub-kernel");
+            assert_eq!(sub.pairs(), sub_caller.pairs(), "case {t}: sub-kernel pairs");
+        }
+    }
+
+    #[test]
+    fn an_ordered_map_with_a_bad_permutation_is_an_error() {
+        use crate::KernelMapParams;
+        let (fine, _) = shuffled_sets(12);
+        let n = fine.len();
+        let good = crate::kernel_map::kernel_map_sorted_from(&fine, &fine, KernelMapParams::new(3), 0).unwrap();
+        let mut repeated = good.clone();
+        repeated.out_perm.as_mut().unwrap()[0] = repeated.out_perm.as_ref().unwrap()[1];
+        let mut short = good.clone();
+        short.in_perm.as_mut().unwrap().pop();
+        for (m, what) in [(repeated, "out_perm"), (short, "in_perm")] {
+            let e = ConvPlan::from_ordered_map(m, n, n).unwrap_err().to_string();
+            assert!(e.contains(what) && e.contains("permutation"), "{e}");
+        }
+        assert!(ConvPlan::from_ordered_map(good, n, n).is_ok());
     }
 
     #[test]

@@ -75,6 +75,36 @@ impl KernelMap {
     }
 }
 
+/// A kernel map laid out in the coordinate sets' sorted order, for the fused convolution
+/// ([`crate::ConvPlan::from_ordered_map`]): what [`kernel_map_with_params`] finds, before the pairs
+/// are placed in the caller's row order.
+///
+/// When the caller's rows are not in sorted order, placing every offset's pairs in caller order
+/// is a third of a 7^3 map from shuffled rows, and a convolution over blocks of consecutive caller
+/// rows then gathers from all over the input (1.1-1.9x slower than over the same voxels in sorted
+/// order, real scan, 8-64 channels). The fused kernels need neither: they gather the features
+/// into sorted order once, walk blocks of sorted positions, and write each finished row to its
+/// caller row.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OrderedMap {
+    /// The unit kernel offsets, as in [`KernelMap::offsets`].
+    pub offsets: Vec<[i32; 3]>,
+    /// The input position of every pair, grouped by offset: the input's sorted position when
+    /// `in_perm` is given, else the caller's input row.
+    pub in_pos: Vec<i32>,
+    /// The output position of every pair, grouped by offset and ascending within each: the output's
+    /// sorted position when `out_perm` is given, else the caller's output row.
+    pub out_pos: Vec<i32>,
+    /// Pairs of offset `k` are `offset_ptr[k]..offset_ptr[k + 1]` (as in the caller-order map).
+    pub offset_ptr: Vec<i64>,
+    /// Sorted position -> caller row of the output set; `None` when its rows are already sorted,
+    /// or when the map stays in caller order (see [`kernel_map_ordered`]).
+    pub out_perm: Option<Vec<u32>>,
+    /// Sorted position -> caller row of the input set; `None` when its rows are already sorted or
+    /// the map is in caller order.
+    pub in_perm: Option<Vec<u32>>,
+}
+
 /// The unit offsets of a cubic kernel in weight-row order (z fastest).
 ///
 /// ```
@@ -138,6 +168,64 @@ pub fn kernel_map(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], kernel_size: 
 /// assert_eq!((up.in_idx.clone(), up.out_idx.clone()), (down.out_idx.clone(), down.in_idx.clone()));
 /// ```
 pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: KernelMapParams) -> Result<KernelMap> {
+    match search(in_coords, out_coords, p, None)? {
+        Found::Caller(map) => Ok(map),
+        Found::Ordered(m) => Ok(KernelMap { offsets: m.offsets, in_idx: m.in_pos, out_idx: m.out_pos, offset_ptr: m.offset_ptr }),
+    }
+}
+
+/// [`kernel_map_with_params`] in the sets' sorted order ([`OrderedMap`]): the same pairs, without
+/// placing them in the caller's output order, when the map has at least
+/// [`MIN_PAIRS_PER_ROW_SORTED`] pairs per output row; a sparser map is returned in caller order
+/// (no permutations), where a fused convolution runs faster. Same arguments and errors.
+///
+/// ```
+/// use tenext_core::{kernel_map, kernel_map_ordered, KernelMapParams};
+/// // a 3 x 3 x 3 block of voxels in descending order: 343 pairs at 3^3, 12.7 a row
+/// let mut c: Vec<[i32; 4]> = (0..27).map(|i| [0, i / 9, i / 3 % 3, i % 3]).collect();
+/// c.reverse();
+/// let m = kernel_map_ordered(&c, &c, KernelMapParams::new(3)).unwrap();
+/// assert_eq!(m.out_perm.as_ref().unwrap()[0], 26); // sorted position 0 is (0, 0, 0), the last row
+/// let k = 13; // the centre offset pairs every position with itself
+/// let (lo, hi) = (m.offset_ptr[k] as usize, m.offset_ptr[k + 1] as usize);
+/// assert_eq!(m.out_pos[lo..hi], (0..27).collect::<Vec<i32>>()[..]);
+/// assert_eq!(m.offset_ptr, kernel_map(&c, &c, 3).unwrap().offset_ptr);
+/// // two voxels: 2 pairs a row, kept in caller order
+/// assert!(kernel_map_ordered(&c[..2], &c[..2], KernelMapParams::new(3)).unwrap().out_perm.is_none());
+/// ```
+pub fn kernel_map_ordered(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: KernelMapParams) -> Result<OrderedMap> {
+    kernel_map_sorted_from(in_coords, out_coords, p, MIN_PAIRS_PER_ROW_SORTED)
+}
+
+/// [`kernel_map_ordered`] with its density threshold (0: sorted order whenever a side's rows
+/// are unsorted).
+pub(crate) fn kernel_map_sorted_from(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: KernelMapParams, min_pairs_per_row: usize) -> Result<OrderedMap> {
+    match search(in_coords, out_coords, p, Some(min_pairs_per_row))? {
+        Found::Ordered(m) => Ok(m),
+        Found::Caller(map) => {
+            Ok(OrderedMap { offsets: map.offsets, in_pos: map.in_idx, out_pos: map.out_idx, offset_ptr: map.offset_ptr, out_perm: None, in_perm: None })
+        }
+    }
+}
+
+/// What [`search`] found: a map already in caller order (the lattice path), or an ordered one.
+enum Found {
+    Caller(KernelMap),
+    Ordered(OrderedMap),
+}
+
+/// Pairs per output row from which [`kernel_map_ordered`] keeps a map of unsorted rows in sorted
+/// order. Gathering the features into sorted order and writing the rows back costs a fused
+/// convolution two passes over its rows, which the neighbours' locality repays only when each row
+/// has enough pairs: on the real scan from shuffled rows (forward, 8-64 channels, alternating in
+/// one process) the sorted order took 0.6-1.0x the time at 3^3 (4-8 pairs a row) and 0.8-0.9x
+/// at 8 and 16 channels after a pause, but 1.1-1.6x less at 7^3 (17-38 pairs a row).
+pub const MIN_PAIRS_PER_ROW_SORTED: usize = 12;
+
+/// The checks and the search of every kernel map. The pairs are placed in the caller's output
+/// order (the [`KernelMap`] layout), unless `sorted_from` is given and the map has at least that
+/// many pairs per output row: then they stay in sorted order.
+fn search(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: KernelMapParams, sorted_from: Option<usize>) -> Result<Found> {
     if p.kernel_size == 0 || p.kernel_size > MAX_KERNEL_SIZE {
         return Err(Error::invalid(format!("kernel_size must be in 1..={MAX_KERNEL_SIZE}, got {}", p.kernel_size)));
     }
@@ -165,7 +253,7 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
     }
 
     if let Some(map) = lattice::lattice_map(in_coords, out_coords, p)? {
-        return Ok(map);
+        return Ok(Found::Caller(map));
     }
     let offsets = kernel_offsets(p.kernel_size);
     let input = SortedSet::new(in_coords, &in_scan);
@@ -193,8 +281,14 @@ pub fn kernel_map_with_params(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p
         let cout = (!std::ptr::eq(&input, output)).then(|| Columns::new(&output.keys));
         gather_pairs(&cin, cout.as_ref().unwrap_or(&cin), &axis, offsets.len(), half)
     };
-    let (in_idx, out_idx, offset_ptr) = assemble(&lists, &input, output, offsets.len(), half)?;
-    Ok(KernelMap { offsets, in_idx, out_idx, offset_ptr })
+    let found: usize = lists.iter().flatten().map(Vec::len).sum();
+    let n_pairs = if half { 2 * found + output.keys.len() } else { found };
+    let caller_order = sorted_from.is_none_or(|m| n_pairs < m * output.keys.len());
+    let (in_pos, out_pos, offset_ptr) = assemble(&lists, &input, output, offsets.len(), half, caller_order)?;
+    // In caller order the map needs neither permutation; in sorted order a sorted output set
+    // needs none either (its sorted positions are its rows).
+    let (out_perm, in_perm) = if caller_order { (None, None) } else { (output.perm.clone(), input.perm.clone()) };
+    Ok(Found::Ordered(OrderedMap { offsets, in_pos, out_pos, offset_ptr, out_perm, in_perm }))
 }
 
 /// The map of a strided convolution whose even kernel equals its stride (TE-NeXt's `k = 2`,
@@ -313,10 +407,6 @@ impl SortedSet {
         }
         let s = argsort_coords(coords, &FieldRange::of_coords(scan.lo, scan.hi));
         SortedSet { perm: Some(s.perm), keys: s.keys }
-    }
-    #[inline]
-    fn row(&self, sorted_pos: usize) -> i32 {
-        self.perm.as_ref().map_or(sorted_pos, |p| p[sorted_pos] as usize) as i32
     }
 }
 
@@ -597,7 +687,7 @@ type Grouped = (Vec<i32>, Vec<i32>, Vec<i64>);
 /// itself, and offset `K - 1 - k` is offset `k` with inputs and outputs swapped. Within one offset
 /// both sides of a pair rise together (adding a fixed delta keeps the key order), so a swapped
 /// list is still in ascending output order.
-fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize, half: bool) -> Result<Grouped> {
+fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offsets: usize, half: bool, caller_order: bool) -> Result<Grouped> {
     let centre = n_offsets / 2;
     let n_sites = output.keys.len();
     // Where the pairs of offset k come from: (list index, swapped), or None for the centre.
@@ -623,6 +713,9 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
     bounds.push(n_offsets);
     bounds.dedup();
     let lens: Vec<usize> = bounds.windows(2).map(|w| (offset_ptr[w[1]] - offset_ptr[w[0]]) as usize).collect();
+    // caller order maps positions to rows and places pairs by caller output row; sorted order
+    // writes the positions as they are
+    let (in_perm, out_perm) = if caller_order { (input.perm.as_deref(), output.perm.as_deref()) } else { (None, None) };
     let task = |t: usize, ins: &mut [i32], outs: &mut [i32]| {
         let mut scratch = PairScratch::default();
         let mut at = 0;
@@ -631,9 +724,9 @@ fn assemble(lists: &[OffsetLists], input: &SortedSet, output: &SortedSet, n_offs
             let (ins, outs) = (&mut ins[at..at + n], &mut outs[at..at + n]);
             at += n;
             match source(k) {
-                None => write_centre(input, output, ins, outs),
-                Some((l, false)) => write_pairs::<false>(lists, l, input, output, ins, outs, &mut scratch),
-                Some((l, true)) => write_pairs::<true>(lists, l, input, output, ins, outs, &mut scratch),
+                None => write_centre(in_perm, out_perm, ins, outs),
+                Some((l, false)) => write_pairs::<false>(lists, l, in_perm, out_perm, ins, outs, &mut scratch),
+                Some((l, true)) => write_pairs::<true>(lists, l, in_perm, out_perm, ins, outs, &mut scratch),
             }
         }
     };
@@ -663,9 +756,16 @@ fn split_pair<const SWAP: bool>(w: u64) -> (usize, usize) {
     }
 }
 
-/// The centre offset of a submanifold map: every site with itself, in caller order.
-fn write_centre(input: &SortedSet, output: &SortedSet, ins: &mut [i32], outs: &mut [i32]) {
-    match output.perm.as_deref() {
+/// Row `pos` of a set through its permutation (`None`: the identity).
+#[inline]
+fn row_of(perm: Option<&[u32]>, pos: usize) -> i32 {
+    perm.map_or(pos, |p| p[pos] as usize) as i32
+}
+
+/// The centre offset of a submanifold map: every site with itself, in caller order when the
+/// output's permutation `out_perm` is given, else in position order (inputs through `in_perm`).
+fn write_centre(in_perm: Option<&[u32]>, out_perm: Option<&[u32]>, ins: &mut [i32], outs: &mut [i32]) {
+    match out_perm {
         // caller rows in order: row r pairs with itself
         Some(_) => {
             for (r, (i, o)) in ins.iter_mut().zip(outs.iter_mut()).enumerate() {
@@ -674,14 +774,16 @@ fn write_centre(input: &SortedSet, output: &SortedSet, ins: &mut [i32], outs: &m
         }
         None => {
             for (j, (i, o)) in ins.iter_mut().zip(outs.iter_mut()).enumerate() {
-                (*i, *o) = (input.row(j), j as i32);
+                (*i, *o) = (row_of(in_perm, j), j as i32);
             }
         }
     }
 }
 
 /// Writes list `l` of every task (pairs of one offset, ascending output position across the
-/// tasks) as caller rows in ascending caller output row.
+/// tasks) as caller rows in ascending caller output row, given the output's permutation
+/// `out_perm`; without it, as (input, output position) in the lists' order. Input positions go
+/// through `in_perm` when given.
 ///
 /// An offset pairs each output at most once, so with the caller's rows not in sorted order one
 /// pass marks every paired caller row in a bit set and notes its input row, and a pass over the
@@ -690,18 +792,18 @@ fn write_centre(input: &SortedSet, output: &SortedSet, ins: &mut [i32], outs: &m
 fn write_pairs<const SWAP: bool>(
     lists: &[OffsetLists],
     l: usize,
-    input: &SortedSet,
-    output: &SortedSet,
+    in_perm: Option<&[u32]>,
+    out_perm: Option<&[u32]>,
     ins: &mut [i32],
     outs: &mut [i32],
     scratch: &mut PairScratch,
 ) {
-    let Some(perm) = output.perm.as_deref() else {
+    let Some(perm) = out_perm else {
         let mut at = 0;
         for list in lists.iter().map(|t| &t[l]) {
             for (&w, (i, o)) in list.iter().zip(ins[at..].iter_mut().zip(outs[at..].iter_mut())) {
                 let (so, si) = split_pair::<SWAP>(w);
-                (*i, *o) = (input.row(si), so as i32);
+                (*i, *o) = (row_of(in_perm, si), so as i32);
             }
             at += list.len();
         }
@@ -716,7 +818,7 @@ fn write_pairs<const SWAP: bool>(
             let (so, si) = split_pair::<SWAP>(w);
             let r = perm[so] as usize;
             bits[r >> 6] |= 1 << (r & 63);
-            input_of[r] = input.row(si);
+            input_of[r] = row_of(in_perm, si);
         }
     }
     let mut pairs = ins.iter_mut().zip(outs.iter_mut());
@@ -775,6 +877,60 @@ mod tests {
 
     fn coarsen(c: &[[i32; 4]], s: i32) -> Vec<[i32; 4]> {
         crate::downsample(c, s, 1).unwrap().coords
+    }
+
+    /// The caller-order map of an ordered one: positions through the permutations, each offset's
+    /// pairs sorted by caller output row.
+    fn to_caller(m: &OrderedMap) -> KernelMap {
+        let mut out = KernelMap { offsets: m.offsets.clone(), in_idx: vec![], out_idx: vec![], offset_ptr: m.offset_ptr.clone() };
+        for k in 0..m.offsets.len() {
+            let (lo, hi) = (m.offset_ptr[k] as usize, m.offset_ptr[k + 1] as usize);
+            let row = |perm: &Option<Vec<u32>>, pos: i32| perm.as_ref().map_or(pos, |perm| perm[pos as usize] as i32);
+            let mut pairs: Vec<(i32, i32)> = (lo..hi).map(|p| (row(&m.out_perm, m.out_pos[p]), row(&m.in_perm, m.in_pos[p]))).collect();
+            pairs.sort_unstable();
+            out.out_idx.extend(pairs.iter().map(|p| p.0));
+            out.in_idx.extend(pairs.iter().map(|p| p.1));
+        }
+        out
+    }
+
+    #[test]
+    fn an_ordered_map_is_the_caller_map_in_sorted_order() {
+        let mut rng = Lcg::new(8);
+        for &k in &[1u32, 2, 3, 5, 7] {
+            for &(ts, dil) in &[(1, 1), (2, 1), (1, 2)] {
+                let fine = random_coords(&mut rng, 500, 6, ts, 2);
+                let coarse = coarsen(&fine, 2 * ts);
+                let p = KernelMapParams { kernel_size: k, tensor_stride: ts, dilation: dil, transposed: false };
+                let pt = KernelMapParams { transposed: true, ..p };
+                for (a, b, q, what) in [(&fine, &fine, p, "sub"), (&fine, &coarse, p, "down"), (&coarse, &fine, pt, "up")] {
+                    let m = kernel_map_sorted_from(a, b, q, 0).unwrap();
+                    assert_eq!(to_caller(&m), kernel_map_with_params(a, b, q).unwrap(), "{what} k{k} ts{ts} d{dil}");
+                    // the public call: sorted order exactly for the dense maps
+                    let public = kernel_map_ordered(a, b, q).unwrap();
+                    let dense = public.in_pos.len() >= MIN_PAIRS_PER_ROW_SORTED * b.len();
+                    assert_eq!(public.out_perm.is_some(), dense && m.out_perm.is_some(), "{what} k{k}: sorted order only when dense");
+                    assert_eq!(to_caller(&public), to_caller(&m), "{what} k{k}");
+                    // within each offset the output positions ascend (the fused kernels' blocks need
+                    // it), and so do the input positions (the by-input layout then needs no sort)
+                    for w in m.offset_ptr.windows(2) {
+                        let (lo, hi) = (w[0] as usize, w[1] as usize);
+                        assert!(m.out_pos[lo..hi].windows(2).all(|v| v[0] < v[1]), "{what} k{k}: output positions ascend");
+                        if m.out_perm.is_some() {
+                            assert!(m.in_pos[lo..hi].windows(2).all(|v| v[0] < v[1]), "{what} k{k}: input positions ascend");
+                        }
+                    }
+                    if let Some(perm) = &m.in_perm {
+                        let rows: Vec<[i32; 4]> = perm.iter().map(|&r| a[r as usize]).collect();
+                        assert!(rows.windows(2).all(|v| v[0] < v[1]), "{what} k{k}: in_perm lists the input rows in sorted order");
+                    }
+                    if let Some(perm) = &m.out_perm {
+                        let rows: Vec<[i32; 4]> = perm.iter().map(|&r| b[r as usize]).collect();
+                        assert!(rows.windows(2).all(|v| v[0] < v[1]), "{what} k{k}: out_perm lists the output rows in sorted order");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -63,7 +63,8 @@ pub use dense::{layer_norm, linear, linear_parts, Activation, Head, LinearPart, 
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};
 pub use kernel_map::{
-    kernel_map, kernel_map_with_params, kernel_offsets, kernel_reach, strided_map_from_downsample, KernelMap, KernelMapParams, MAX_KERNEL_SIZE,
+    kernel_map, kernel_map_ordered, kernel_map_with_params, kernel_offsets, kernel_reach, strided_map_from_downsample, KernelMap, KernelMapParams,
+    OrderedMap, MAX_KERNEL_SIZE, MIN_PAIRS_PER_ROW_SORTED,
 };
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 pub use parallel::{num_threads, set_linger_us, set_num_threads};

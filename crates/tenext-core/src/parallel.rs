@@ -369,6 +369,92 @@ where
     (va, vb)
 }
 
+/// A permutation of `0..len` (checked once, when made): the rows [`scattered_blocks2`] writes.
+#[derive(Debug, Clone)]
+pub(crate) struct Permutation(std::sync::Arc<[u32]>);
+
+impl Permutation {
+    /// `rows` if it holds every value of `0..rows.len()` exactly once.
+    pub(crate) fn new(rows: Vec<u32>) -> Option<Permutation> {
+        let mut seen = vec![false; rows.len()];
+        let ok = rows.iter().all(|&r| seen.get_mut(r as usize).is_some_and(|s| !std::mem::replace(s, true)));
+        ok.then(|| Permutation(rows.into()))
+    }
+    pub(crate) fn as_slice(&self) -> &[u32] {
+        &self.0
+    }
+}
+
+/// A pointer that tasks of one parallel step may share: each writes only rows no other task
+/// writes (see [`scattered_blocks2`]).
+#[derive(Clone, Copy)]
+struct SharedRows(*mut f32);
+// SAFETY: only used by `scattered_blocks2`, whose tasks write disjoint rows.
+#[allow(unsafe_code)]
+unsafe impl Send for SharedRows {}
+#[allow(unsafe_code)]
+unsafe impl Sync for SharedRows {}
+
+/// Two new `(n, len_a)` and `(n, len_b)` row-major outputs (`n = rows.len()`) built block by
+/// block: block `b` covers positions `b * rows_per_block ..` of `rows`, the thread that runs
+/// `f(b, a, b)` fills two zeroed scratch blocks of those consecutive positions, and row `j` of
+/// each is then copied to row `rows[b * rows_per_block + j]` of its output. A convolution over a
+/// coordinate set in sorted order writes its rows in the caller's order this way. `len_b` may be
+/// 0 (one output). Every row is written exactly once because `rows` is a [`Permutation`].
+#[allow(unsafe_code)]
+pub(crate) fn scattered_blocks2<F>(rows: &Permutation, rows_per_block: usize, len_a: usize, len_b: usize, f: F) -> (Vec<f32>, Vec<f32>)
+where
+    F: Fn(usize, &mut [f32], &mut [f32]) + Sync + Send,
+{
+    let rows = rows.as_slice();
+    let n_rows = rows.len();
+    let rows_per_block = rows_per_block.max(1);
+    let (mut va, mut vb): (Vec<f32>, Vec<f32>) = (Vec::with_capacity(n_rows * len_a), Vec::with_capacity(n_rows * len_b));
+    let (pa, pb) = (SharedRows(va.as_mut_ptr()), SharedRows(vb.as_mut_ptr()));
+    run_tasks(n_rows.div_ceil(rows_per_block), &|b| {
+        let targets = &rows[b * rows_per_block..((b + 1) * rows_per_block).min(n_rows)];
+        let (mut sa, mut sb) = (vec![0f32; targets.len() * len_a], vec![0f32; targets.len() * len_b]);
+        f(b, &mut sa, &mut sb);
+        let (pa, pb) = (pa, pb);
+        for (j, &r) in targets.iter().enumerate() {
+            let r = r as usize;
+            // SAFETY: `rows` is a permutation, so row `r` is in bounds and no other task writes
+            // it; the capacity holds `n_rows` rows of each output.
+            unsafe {
+                copy_row(&sa[j * len_a..(j + 1) * len_a], pa.0.add(r * len_a));
+                copy_row(&sb[j * len_b..(j + 1) * len_b], pb.0.add(r * len_b));
+            }
+        }
+    });
+    // SAFETY: every row of both outputs was written once (a permutation), by a finished task.
+    unsafe {
+        va.set_len(n_rows * len_a);
+        vb.set_len(n_rows * len_b);
+    }
+    (va, vb)
+}
+
+/// Copies `src` to `dst` in 8-value pieces (rows of a few dozen values: no `memcpy` call per row).
+///
+/// # Safety
+/// `dst` must be valid for `src.len()` writes and not overlap `src`.
+#[allow(unsafe_code)]
+#[inline(always)]
+unsafe fn copy_row(src: &[f32], dst: *mut f32) {
+    let mut pieces = src.chunks_exact(8);
+    let mut at = 0;
+    for piece in pieces.by_ref() {
+        let v: [f32; 8] = piece.try_into().expect("8 values");
+        // SAFETY: within the row, as the caller guarantees.
+        unsafe { dst.add(at).cast::<[f32; 8]>().write_unaligned(v) };
+        at += 8;
+    }
+    for (t, &v) in pieces.remainder().iter().enumerate() {
+        // SAFETY: as above.
+        unsafe { dst.add(at + t).write(v) };
+    }
+}
+
 /// `vec![0.0; n]`, written by the pool's threads for large `n`.
 ///
 /// A big `vec!` of zeros is one `calloc`: once the allocator reuses freed memory (see

@@ -51,6 +51,12 @@ impl PyConvPlan {
         Ok(PyConvPlan { inner })
     }
 
+    /// Whether the plan runs in the coordinate sets' sorted order (a dense map of unsorted rows
+    /// from `kernel_map_plan`): features gathered into that order, rows written back.
+    #[getter]
+    fn sorted_order(&self) -> bool {
+        self.inner.sorted_order()
+    }
     #[getter]
     fn n_in(&self) -> usize {
         self.inner.n_in()

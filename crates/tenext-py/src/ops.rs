@@ -101,7 +101,8 @@ pub fn kernel_map_plan<'py>(
 ) -> PyResult<MapPlanOut<'py>> {
     let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
     let plan = on_coords(py, in_coords, out_coords, |a, b| {
-        tenext_core::ConvPlan::from_map(tenext_core::kernel_map_with_params(a, b, params)?, a.len(), b.len())
+        // in the sets' sorted order: no placement in caller order, and blocks of neighbouring voxels
+        tenext_core::ConvPlan::from_ordered_map(tenext_core::kernel_map_ordered(a, b, params)?, a.len(), b.len())
     })?;
     let offset_ptr = plan.offset_ptr().iter().map(|&p| p as i64).collect();
     Ok((vec_to_numpy(py, offset_ptr), PyConvPlan::from(plan)))
