@@ -284,6 +284,7 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                 slow = k == 7 and c.shape[0] > 60_000
                 peer_reps = max(3, reps // 3) if slow else reps
                 cands = {"ours": Timed(lambda: tenext_map_for_conv(a, b, k), reps),
+                         "ours caller": Timed(lambda: tenext.ops.kernel_map(a, b, k), reps),
                          "numpy": Timed(lambda: numpy_kernel_map(a, b, k), peer_reps)}
                 if sp is not None:
                     from spconv.core import ConvAlgo
@@ -305,10 +306,12 @@ def bench_kernel_maps(scans: dict[str, np.ndarray], reps: int, sp) -> None:
                     torch.set_num_threads(THREADS)
                 times = interleaved(cands, warmup=1)
                 ours, npy, spc = times["ours"], times["numpy"], times.get("spconv")
-                rows.append([name, f"{v}", label, f"{a.shape[0]:,}", f"{pairs:,}", fmt_ms(ours), fmt_ms(npy), fmt_ms(spc),
-                             fmt_ratio(times.ratio("numpy", "ours")), fmt_ratio(times.ratio("spconv", "ours"))])
-    table("kernel maps from shuffled int32 coords (ms, median; tenext includes the conv's map conversion)",
-          ["input", "voxel m", "map", "voxels", "pairs", "tenext", "numpy", "spconv 1thr", "vs numpy", "vs spconv"], rows)
+                rows.append([name, f"{v}", label, f"{a.shape[0]:,}", f"{pairs:,}", fmt_ms(ours), fmt_ms(times["ours caller"]), fmt_ms(npy),
+                             fmt_ms(spc), fmt_ratio(times.ratio("numpy", "ours")), fmt_ratio(times.ratio("spconv", "ours"))])
+    table("kernel maps from shuffled int32 coords (ms, median; 'tenext' is everything the fused conv consumes: the map "
+          "with its plan, which keeps a dense map in sorted order; 'caller order' is ops.kernel_map's numpy arrays)",
+          ["input", "voxel m", "map", "voxels", "pairs", "tenext", "caller order", "numpy", "spconv 1thr", "vs numpy", "vs spconv"],
+          rows)
 
 
 def bench_size_sweep(scans: dict[str, np.ndarray], reps: int) -> None:
