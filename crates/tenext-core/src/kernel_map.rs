@@ -218,8 +218,8 @@ enum Found {
 /// order. Gathering the features into sorted order and writing the rows back costs a fused
 /// convolution two passes over its rows, which the neighbours' locality repays only when each row
 /// has enough pairs: on the real scan from shuffled rows (forward, 8-64 channels, alternating in
-/// one process) the sorted order took 0.6-1.0x the time at 3^3 (4-8 pairs a row) and 0.8-0.9x
-/// at 8 and 16 channels after a pause, but 1.1-1.6x less at 7^3 (17-38 pairs a row).
+/// one process) the sorted order ran 0.6-1.2x as fast as the caller order at 3^3 (4-8 pairs a
+/// row; 0.8-0.9x at 8 and 16 channels after a pause), and 1.1-1.6x as fast at 7^3 (17-38).
 pub const MIN_PAIRS_PER_ROW_SORTED: usize = 12;
 
 /// The checks and the search of every kernel map. The pairs are placed in the caller's output
