@@ -798,23 +798,28 @@ mod tests {
         let (fine, coarse) = shuffled_sets(11);
         let mut sorted = fine.clone();
         sorted.sort_unstable();
+        let mut coarse_sorted = coarse.clone();
+        coarse_sorted.sort_unstable();
         let (ci, co) = (5, 7);
         let mut rng = Lcg::new(3);
-        // submanifold (shared permutation), strided down (two sets), transposed up, sorted rows
+        // submanifold (shared permutation), strided down (two sets), transposed up, sorted rows,
+        // strided down onto sorted rows (only the input side permuted)
         type Coords<'a> = &'a [[i32; 4]];
-        let cases: [(Coords, Coords, KernelMapParams); 5] = [
+        let cases: [(Coords, Coords, KernelMapParams); 6] = [
             (&fine, &fine, KernelMapParams::new(3)),
             (&fine, &fine, KernelMapParams::new(5)),
             (&fine, &coarse, KernelMapParams::new(3)),
             (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(2) }),
             (&sorted, &sorted, KernelMapParams::new(3)),
+            (&fine, &coarse_sorted, KernelMapParams::new(3)),
         ];
         for (t, (a, b, p)) in cases.into_iter().enumerate() {
             let (n_in, n_out) = (a.len(), b.len());
             let ordered = crate::kernel_map::kernel_map_sorted_from(a, b, p, 0).unwrap();
             // the even-kernel up-step is read off its lattice in caller order; sorted rows need no
             // permutation
-            assert_eq!(ordered.out_perm.is_some(), t < 3, "case {t}: a permutation exactly when the search ran on unsorted rows");
+            assert_eq!(ordered.out_perm.is_some(), t < 3, "case {t}: an output permutation exactly when the output rows were unsorted");
+            assert_eq!(ordered.in_perm.is_some(), t < 3 || t == 5, "case {t}: an input permutation exactly when the input rows were unsorted");
             let caller = ConvPlan::from_map(kernel_map_with_params(a, b, p).unwrap(), n_in, n_out).unwrap();
             let plan = ConvPlan::from_ordered_map(ordered, n_in, n_out).unwrap();
             assert_eq!(plan.pairs(), caller.pairs(), "case {t}: the caller-order map");
