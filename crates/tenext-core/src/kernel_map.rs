@@ -80,7 +80,7 @@ impl KernelMap {
 /// are placed in the caller's row order.
 ///
 /// When the caller's rows are not in sorted order, placing every offset's pairs in caller order
-/// is a third of a 7^3 map from shuffled rows, and a convolution over blocks of consecutive caller
+/// is two fifths of a 7^3 map from shuffled rows, and a convolution over blocks of consecutive caller
 /// rows then gathers from all over the input (1.1-1.9x slower than over the same voxels in sorted
 /// order, real scan, 8-64 channels). The fused kernels need neither: they gather the features
 /// into sorted order once, walk blocks of sorted positions, and write each finished row to its
