@@ -48,7 +48,10 @@ mod screen;
 // kernel map's index arrays; and `parallel::Team`, which lets pool workers call a step's task
 // closure borrowed from the caller's stack while the caller waits for them (rayon's scopes do the
 // same), so that the caller can work on the step itself; and `conv::reinterpret_rows`, which
-// reads a kernel map's checked `i32` rows as the plan's `u32` without a copy.
+// reads a kernel map's checked `i32` rows as the plan's `u32` without a copy; and
+// `parallel::scattered_blocks2`, whose tasks copy their finished rows of a sorted-order conv plan
+// into the rows a checked `Permutation` gives them (disjoint by construction), which is what lets
+// such a plan skip placing its map in caller order (a 7^3 map of unsorted rows 1.1-1.4x faster).
 #[allow(unsafe_code)]
 mod simd;
 mod sort;
