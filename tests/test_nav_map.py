@@ -329,3 +329,24 @@ def test_a_closer_return_near_the_point_overrules_it_across_a_cell_boundary() ->
     both = np.vstack([beside, [[5.52, 0.12, 0.3]]])  # the new scan also sees an obstacle in the point's cell
     world.add_scan(both, np.r_[np.ones(beside.shape[0]), 0.2], (2.0, 0.0))
     assert [5.5, 0.1] in world.obstacles_xy.tolist()
+
+
+def test_a_clear_end_outside_the_sampling_box_is_not_planned_to() -> None:
+    """A goal within the margin of an obstacle is reached by a leg from a clear point near it; when that
+    point lies outside the planner's box the plan goes without legs instead of failing with an error."""
+    from tenext.nav.closed_loop import LoopParams, _plan
+
+    world = TraversabilityMap(threshold=0.5)
+    gx, gy = np.meshgrid(np.arange(0.0, 10.01, 0.1), np.arange(0.0, 3.01, 0.1))
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    pts = np.vstack([ground, [[9.22, 2.22, 0.3]]])  # 0.4 m from the goal, on the box's side of it
+    world.add_scan(pts, np.r_[np.ones(ground.shape[0]), 0.1], (1.0, 1.0))
+    start, goal = np.array([1.0, 1.0]), np.array([9.5, 2.5])
+    p = LoopParams(threshold=0.5, seed=0)
+    free = _plan(world, start, goal, p, 0)
+    assert free["success"]  # without a box the clear point up and right of the goal is used
+    assert np.hypot(*(np.asarray(free["path"])[-2, :2] - [9.57, 2.57])) < 0.05  # its leg starts there
+    # the same point is outside this box: the plan is made with the bare radius (before: a ValueError)
+    boxed = _plan(world, start, goal, p, 0, bounds=(0.0, 9.55, 0.0, 2.55))
+    assert boxed["success"] and np.allclose(np.asarray(boxed["path"])[-1, :2], goal)
+    assert np.all(np.asarray(boxed["path"])[:, :2] <= [9.55, 2.55])

@@ -277,9 +277,14 @@ def _clear_end(world: TraversabilityMap, at: np.ndarray, p: LoopParams, margin: 
 
 def _plan_with_legs(world: TraversabilityMap, start: np.ndarray, goal: np.ndarray, p: LoopParams, seed: int, margin: float,
                     shortcut: bool, bounds: tuple[float, float, float, float] | None) -> dict[str, Any] | None:
-    """`_plan`'s plan with the margin between the clear points by the start and goal and legs at the ends, or None."""
+    """`_plan`'s plan with the margin between the clear points by the start and goal and legs at the ends, or None.
+
+    None also when a clear point lies outside the planner's sampling box (``bounds``, which holds the
+    start and goal but not always a point up to `_LEG` away from them): the planner refuses an end
+    outside its box, and a session 22 bench run stopped on that error.
+    """
     a, b = _clear_end(world, start, p, margin), _clear_end(world, goal, p, margin)
-    if a is None or b is None:
+    if a is None or b is None or not (_in_box(a, bounds) and _in_box(b, bounds)):
         return None
     result = plan_on_map(world, a, b, p, seed, margin, shortcut, bounds)
     if not result["success"]:
@@ -294,6 +299,11 @@ def _plan_with_legs(world: TraversabilityMap, start: np.ndarray, goal: np.ndarra
     result["path"] = path.tolist()
     result["path_length"] = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)))
     return result
+
+
+def _in_box(xy: np.ndarray, bounds: tuple[float, float, float, float] | None) -> bool:
+    """Whether ``xy`` lies in the box ``(xmin, xmax, ymin, ymax)`` (always, without a box)."""
+    return bounds is None or (bounds[0] <= xy[0] <= bounds[1] and bounds[2] <= xy[1] <= bounds[3])
 
 
 def _substitute_goal(world: TraversabilityMap, goal: np.ndarray, p: LoopParams) -> np.ndarray:
