@@ -27,6 +27,7 @@ import argparse
 import math
 import statistics
 import time
+import traceback
 from collections.abc import Iterator
 from typing import Any
 
@@ -219,9 +220,13 @@ def _run_one(job: tuple[Task, dict[str, Any]]) -> tuple[tuple, str]:
     if _USE_TRUTH:
         scene = LabelledScene(scene)
         classify = scene.classify
-    res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
-                   LoopParams(threshold=_THRESHOLD, seed=k, **loop),
-                   sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
+    try:
+        res = run_task(scene, (float(start[0]), float(start[1]), yaw), tuple(goal), classify,
+                       LoopParams(threshold=_THRESHOLD, seed=k, **loop),
+                       sensor=Sensor(max_range=30.0), drop_obstacle=k % 5 == 0)
+    except Exception as e:  # noqa: BLE001 - a bug in one task must not cost the whole run; reported and counted
+        traceback.print_exc()
+        return (reachable, False, False, 0, None, None, True), f"{k:>4} {scene_seed:>5} {reachable!s:>5} ERROR {type(e).__name__}: {e}"
     secs = time.perf_counter() - t0
     traj = np.asarray(res.trajectory)[:, :2]
     driven = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) if len(traj) > 1 else 0.0
@@ -231,7 +236,7 @@ def _run_one(job: tuple[Task, dict[str, Any]]) -> tuple[tuple, str]:
         hit = "rock (dropped or not)"
     if collided and res.collision_class == 11:
         hit = f"{hit} {hit_context(scene, res.collision_xy)}"
-    row = (reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit)
+    row = (reachable, res.success, collided, res.replans, driven / grid_len if reachable and res.success else None, hit, False)
     ratio = f"{driven / grid_len:6.2f}" if reachable and res.success else "     -"
     line = (f"{k:>4} {scene_seed:>5} {reachable!s:>5} {res.success!s:>3} {collided!s:>4} {res.replans:>7} {driven:>7.1f} "
             f"{grid_len:>6.1f} {ratio} {res.min_clearance_m:>6.2f} {secs:>6.1f}  {res.reason[:60]}"
@@ -314,7 +319,10 @@ def main(argv: list[str] | None = None) -> int:
     hits = [r[5] for r in rows if r[2]]
     if hits:
         print("collisions by ground-truth class hit: " + ", ".join(f"{c} {hits.count(c)}" for c in sorted(set(hits))))
-    return 0
+    errors = sum(r[6] for r in rows)
+    if errors:
+        print(f"{errors} task(s) stopped on an error (counted as not reached; tracebacks above)")
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":

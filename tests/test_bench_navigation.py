@@ -43,3 +43,18 @@ def test_truth_classifier_refuses_points_it_has_no_classes_for() -> None:
     labelled = _bench().LabelledScene(Scene(3, SMALL))
     with pytest.raises(RuntimeError, match="must follow scan"):
         labelled.classify(np.zeros((5, 4), np.float32))
+
+
+def test_a_task_that_raises_is_reported_and_counted_not_fatal(monkeypatch: pytest.MonkeyPatch,
+                                                               capsys: pytest.CaptureFixture) -> None:
+    bench = _bench()
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ValueError("goal is outside the bounds")
+
+    monkeypatch.setattr(bench, "run_task", broken)
+    task = (7, 3, Scene(3, SMALL), np.zeros(2), np.array([15.0, 0.0]), 0.0, 16.0)
+    row, line = bench._run_one((task, {}))
+    assert row[:3] == (True, False, False) and row[-1] is True
+    assert "ERROR ValueError: goal is outside the bounds" in line
+    assert "Traceback" in capsys.readouterr().err
