@@ -934,6 +934,29 @@ mod tests {
     }
 
     #[test]
+    fn tall_columns_match_brute_force() {
+        // (b, x, y) columns spanning up to 198 in z next to one-site columns, whose z windows the
+        // searches cut at both ends of the tall ones
+        let mut c: Vec<[i32; 4]> = (0..100).map(|z| [0, 0, 0, z * 2]).collect();
+        c.extend((0..70).map(|z| [0, 1, 0, z]));
+        c.extend([[0, 2, 1, 5], [0, -1, 0, 150], [0, 1, 2, -3], [0, 3, 3, 66], [0, 0, 1, 64], [0, 2, 0, 63]]);
+        let mut rng = Lcg::new(4);
+        for i in (1..c.len()).rev() {
+            c.swap(i, rng.next() as usize % (i + 1));
+        }
+        let mut sorted = c.clone();
+        sorted.sort_unstable();
+        for &k in &[3u32, 5, 7] {
+            for &dil in &[1, 2] {
+                let p = KernelMapParams { kernel_size: k, tensor_stride: 1, dilation: dil, transposed: false };
+                for set in [&c, &sorted] {
+                    assert_eq!(kernel_map_with_params(set, set, p).unwrap(), brute(set, set, p), "k{k} d{dil}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn submanifold_strided_and_transposed_match_brute_force() {
         let mut rng = Lcg::new(5);
         for &k in &[1u32, 2, 3, 5, 7] {
