@@ -86,8 +86,9 @@ pub fn kernel_map<'py>(
 type MapPlanOut<'py> = (Bound<'py, PyArray1<i64>>, PyConvPlan);
 
 /// `kernel_map` and the fused kernels' plan of it in one call: `(offset_ptr, plan)`. The map's
-/// pair arrays become the plan's without a copy (`ConvPlan.pairs()` copies them out when
-/// something needs them), which the convolution layers use when they run on the fused kernels.
+/// pair arrays become the plan's without a copy, and a dense map of unsorted rows stays in the
+/// sets' sorted order (`ConvPlan.sorted_order`); `ConvPlan.pairs()` gives the caller-order map when
+/// something needs it. The convolution layers use this when they run on the fused kernels.
 #[pyfunction]
 #[pyo3(signature = (in_coords, out_coords, kernel_size, *, tensor_stride = 1, dilation = 1, transposed = false))]
 pub fn kernel_map_plan<'py>(
@@ -101,7 +102,7 @@ pub fn kernel_map_plan<'py>(
 ) -> PyResult<MapPlanOut<'py>> {
     let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
     let plan = on_coords(py, in_coords, out_coords, |a, b| {
-        // in the sets' sorted order: no placement in caller order, and blocks of neighbouring voxels
+        // a dense map in the sets' sorted order: no placement in caller order, blocks of neighbours
         tenext_core::ConvPlan::from_ordered_map(tenext_core::kernel_map_ordered(a, b, params)?, a.len(), b.len())
     })?;
     let offset_ptr = plan.offset_ptr().iter().map(|&p| p as i64).collect();

@@ -281,7 +281,7 @@ def _plan_with_legs(world: TraversabilityMap, start: np.ndarray, goal: np.ndarra
 
     None also when a clear point lies outside the planner's sampling box (``bounds``, which holds the
     start and goal but not always a point up to `_LEG` away from them): the planner refuses an end
-    outside its box, and a session 22 bench run stopped on that error.
+    outside its box with an error, which stopped a bench run before this check.
     """
     a, b = _clear_end(world, start, p, margin), _clear_end(world, goal, p, margin)
     if a is None or b is None or not (_in_box(a, bounds) and _in_box(b, bounds)):

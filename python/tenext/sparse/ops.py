@@ -252,9 +252,12 @@ def kernel_map_plan(
 ) -> tuple[np.ndarray, _core.ConvPlan]:
     """`kernel_map` and the fused kernels' `conv_plan` of it in one core call: ``(offset_ptr, plan)``.
 
-    The map's pair arrays become the plan's without a copy or a second check (``plan.pairs()``
-    gives int32 copies back), which is what a conv on the fused kernels needs; arguments and errors
-    as in `kernel_map`.
+    The map's pair arrays become the plan's without a copy, and a dense map of unsorted rows (at
+    least 12 pairs per output row, a 7^3 map of a scan) stays in the sets' sorted order
+    (``plan.sorted_order``): the plan gathers the features into that order and writes each output
+    row back to its caller row, which saves placing the pairs in caller order and gives the
+    kernels neighbouring rows. ``plan.pairs()`` gives the caller-order map as int32 copies.
+    Arguments and errors as in `kernel_map`.
     """
     a = coords_to_numpy(in_coords, "in_coords")
     b = a if out_coords is in_coords else coords_to_numpy(out_coords, "out_coords")
