@@ -803,23 +803,24 @@ mod tests {
         let (ci, co) = (5, 7);
         let mut rng = Lcg::new(3);
         // submanifold (shared permutation), strided down (two sets), transposed up, sorted rows,
-        // strided down onto sorted rows (only the input side permuted)
+        // strided down onto sorted rows (only the input side permuted), and a searched transposed map
         type Coords<'a> = &'a [[i32; 4]];
-        let cases: [(Coords, Coords, KernelMapParams); 6] = [
+        let cases: [(Coords, Coords, KernelMapParams); 7] = [
             (&fine, &fine, KernelMapParams::new(3)),
             (&fine, &fine, KernelMapParams::new(5)),
             (&fine, &coarse, KernelMapParams::new(3)),
             (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(2) }),
             (&sorted, &sorted, KernelMapParams::new(3)),
             (&fine, &coarse_sorted, KernelMapParams::new(3)),
+            (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(3) }),
         ];
         for (t, (a, b, p)) in cases.into_iter().enumerate() {
             let (n_in, n_out) = (a.len(), b.len());
             let ordered = crate::kernel_map::kernel_map_sorted_from(a, b, p, 0).unwrap();
             // the even-kernel up-step is read off its lattice in caller order; sorted rows need no
             // permutation
-            assert_eq!(ordered.out_perm.is_some(), t < 3, "case {t}: an output permutation exactly when the output rows were unsorted");
-            assert_eq!(ordered.in_perm.is_some(), t < 3 || t == 5, "case {t}: an input permutation exactly when the input rows were unsorted");
+            assert_eq!(ordered.out_perm.is_some(), t < 3 || t == 6, "case {t}: an output permutation exactly when the output rows were unsorted");
+            assert_eq!(ordered.in_perm.is_some(), t != 3 && t != 4, "case {t}: an input permutation exactly when the input rows were unsorted");
             let caller = ConvPlan::from_map(kernel_map_with_params(a, b, p).unwrap(), n_in, n_out).unwrap();
             let plan = ConvPlan::from_ordered_map(ordered, n_in, n_out).unwrap();
             assert_eq!(plan.pairs(), caller.pairs(), "case {t}: the caller-order map");
