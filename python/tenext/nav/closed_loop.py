@@ -386,8 +386,7 @@ def _bounds(world: TraversabilityMap, limits: tuple[float, float, float, float] 
     pts = np.vstack([world.traversable_xyz[:, :2], start.reshape(1, 2), goal.reshape(1, 2)])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     b = (max(lo[0], limits[0]), min(hi[0], limits[1]), max(lo[1], limits[2]), min(hi[1], limits[3]))
-    inside = limits[0] <= min(start[0], goal[0]) and max(start[0], goal[0]) <= limits[1] and \
-        limits[2] <= min(start[1], goal[1]) and max(start[1], goal[1]) <= limits[3]
+    inside = _in_box(start, limits) and _in_box(goal, limits)
     return (float(b[0]), float(b[1]), float(b[2]), float(b[3])) if inside and b[0] < b[1] and b[2] < b[3] else None
 
 
