@@ -155,6 +155,9 @@ def test_real_scans_voxelize_like_brute_force(shared_data, capsys):
         ref_coords, ref_inverse = _brute.voxelize_numpy(xyz, 0.2)
         np.testing.assert_array_equal(coords, ref_coords, err_msg=str(path))
         np.testing.assert_array_equal(inverse, ref_inverse, err_msg=str(path))
+        # scan order: most scans take the core's runs-of-points path, whose counts add run lengths
+        _, _, counts_, _ = ops.voxelize_with_counts(xyz, 0.2)
+        np.testing.assert_array_equal(counts_, np.bincount(ref_inverse, minlength=len(ref_coords)), err_msg=str(path))
         counts[str(path.relative_to(shared_data))] = (len(xyz), len(coords))
     with capsys.disabled():
         print()

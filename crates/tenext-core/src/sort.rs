@@ -204,13 +204,44 @@ pub(crate) fn word_buffer(n: usize) -> Vec<AtomicU64> {
 /// the per-task histograms of digit 0 over `ranges` when the caller counted them while building
 /// the words. Returns `(sorted, spare)`.
 pub(crate) fn sort_words(
+    words: Vec<AtomicU64>,
+    scratch: Vec<AtomicU64>,
+    plan: &WordPlan,
+    ranges: &[Range<usize>],
+    first_hist: Option<Vec<Hist>>,
+) -> (Vec<AtomicU64>, Vec<AtomicU64>) {
+    let n = words.len();
+    sort_segments(words, scratch, plan, ranges, first_hist, n)
+}
+
+/// [`sort_words`] of the words in `segments` of `words` only (one segment per task, in order, with
+/// gaps between them allowed; `first_hist` counted over them), `total` words in all: the sorted
+/// words end up in the first `total` positions of the returned `sorted` buffer. Both buffers hold
+/// at least the segments' extent.
+pub(crate) fn sort_segments(
     mut words: Vec<AtomicU64>,
     mut scratch: Vec<AtomicU64>,
     plan: &WordPlan,
-    ranges: &[Range<usize>],
+    segments: &[Range<usize>],
     mut first_hist: Option<Vec<Hist>>,
+    total: usize,
 ) -> (Vec<AtomicU64>, Vec<AtomicU64>) {
+    debug_assert_eq!(segments.iter().map(|r| r.len()).sum::<usize>(), total);
+    let compact = segments.iter().scan(0, |at, r| Some(std::mem::replace(at, r.end) == r.start)).all(|c| c);
+    if plan.passes == 0 && !compact {
+        // no digit to sort by (one key): only close the gaps
+        let mut at = 0;
+        for r in segments {
+            for w in &words[r.clone()] {
+                scratch[at].store(w.load(Relaxed), Relaxed);
+                at += 1;
+            }
+        }
+        return (scratch, words);
+    }
+    let later = sort_ranges(total);
     for p in 0..plan.passes {
+        let ranges = if p == 0 { segments } else { &later[..] };
         let digit = plan.digit(p);
         let hists = first_hist.take().unwrap_or_else(|| {
             parallel::map_tasks(ranges.len(), |t| {
@@ -434,13 +465,26 @@ where
     K: Copy + Default + Send,
     F: Fn(u64) -> K + Sync,
 {
+    let (keys, counts) = unique_sorted_into(sorted, plan, &inverse, make, |_| 1);
+    // Same size and alignment: the collect reuses the allocation.
+    (keys, counts, inverse.into_iter().map(|a| a.into_inner() as i64).collect())
+}
+
+/// [`unique_sorted`] writing the rows into `inverse` in place, with each element counted as
+/// `weight(element index)` (a run of equal points stands for `weight` of them).
+pub(crate) fn unique_sorted_into<K, F, W>(sorted: &[AtomicU64], plan: &WordPlan, inverse: &[AtomicU64], make: F, weight: W) -> (Vec<K>, Vec<u32>)
+where
+    K: Copy + Default + Send,
+    F: Fn(u64) -> K + Sync,
+    W: Fn(usize) -> u32 + Sync,
+{
     let runs = Runs::new(sorted, plan);
     let m = runs.total();
     let (mut ukeys, mut counts) = (vec![K::default(); m], vec![0u32; m]);
     let first: Vec<usize> = runs.counts.iter().scan(0, |s, &c| Some(std::mem::replace(s, *s + c))).collect();
     let pieces: Vec<_> = split_lengths(&mut ukeys, &runs.counts).into_iter().zip(split_lengths(&mut counts, &runs.counts)).collect();
     // slices, not `&Vec`s, so that the stores leave their pointers in registers
-    let (inv, sorted): (&[AtomicU64], &[AtomicU64]) = (&inverse, sorted);
+    let inv = inverse;
     parallel::for_each_owned(pieces, |t, (uk, cn)| {
         let r = runs.pieces[t].clone();
         if r.is_empty() {
@@ -448,26 +492,27 @@ where
         }
         let mut prev = plan.dense(sorted[r.start].load(Relaxed));
         let mut v = 0usize; // run index within the piece
-        let mut run_start = r.start;
+        let mut count = 0u32;
         uk[0] = make(prev);
         let mut row = first[t] as u64;
-        for (j, w) in sorted[r.clone()].iter().enumerate() {
+        for w in &sorted[r.clone()] {
             let w = w.load(Relaxed);
             let d = plan.dense(w);
             if d != prev {
-                cn[v] = (r.start + j - run_start) as u32;
-                run_start = r.start + j;
+                cn[v] = count;
+                count = 0;
                 v += 1;
                 row += 1;
                 uk[v] = make(d);
                 prev = d;
             }
-            inv[plan.index(w)].store(row, Relaxed);
+            let i = plan.index(w);
+            count += weight(i);
+            inv[i].store(row, Relaxed);
         }
-        cn[v] = (r.end - run_start) as u32;
+        cn[v] = count;
     });
-    // Same size and alignment: the collect reuses the allocation.
-    (ukeys, counts, inverse.into_iter().map(|a| a.into_inner() as i64).collect())
+    (ukeys, counts)
 }
 
 fn unique_of_sorted(sorted: &Sorted) -> Unique {

@@ -9,8 +9,10 @@ use crate::error::{Error, Result};
 use crate::key::{pack_unchecked, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 use crate::parallel;
 use crate::simd::{point_bounds, voxel_words, Isa, VoxelWords};
-use crate::sort::{new_hist, sort_ranges, sort_words, unique, unique_sorted, word_buffer, DenseLayout, FieldRange, WordPlan};
-use std::sync::atomic::Ordering::Relaxed;
+use crate::sort::{
+    new_hist, sort_ranges, sort_segments, sort_words, split_lengths, unique, unique_sorted, unique_sorted_into, word_buffer, DenseLayout, FieldRange, WordPlan,
+};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
 /// A point coordinate type (`f32` or `f64`); both are widened to `f64` before dividing.
 pub trait Scalar: Copy + Send + Sync {
@@ -165,24 +167,80 @@ fn axis_bounds<T: Scalar>(points: &[[T; 3]], batch: Option<&[i32]>) -> ([[f64; 3
     (r, finite, b)
 }
 
-/// Quantises straight into sort words (counting the first radix digit on the way), sorts them,
-/// and reads voxels, counts and inverse off the sorted words; the sort's spare buffer becomes
-/// the inverse. Three buffers of one word per point in all.
-///
-/// Words are made a block at a time in a small buffer (16 points per step on AVX-512 for `f32`
-/// input), then stored and counted; the count alternates between two histograms, as runs of
-/// points in one voxel (common in a scan's order) would otherwise chain every increment on the
-/// one before through memory.
+/// Points per step of the quantiser (16 at a time on AVX-512 for `f32` input).
+const BLOCK: usize = 256;
+/// Largest share of points that open a run (sampled) at which [`voxelize_runs`] is taken:
+/// scan-ordered clouds have 0.35-0.8 (KITTI at 0.2 and 0.05 m), shuffled ones about 1, where
+/// the per-point path is 1.5-1.8x faster.
+const MAX_RUN_SHARE: f64 = 0.6;
+/// Blocks of consecutive points sampled for the run share.
+const SAMPLE_BLOCKS: usize = 16;
+
+/// Makes sort words (`dense key << idx_bits | point index`) of blocks of points.
+struct WordMaker<'a, T> {
+    points: &'a [[T; 3]],
+    batch: Option<&'a [i32]>,
+    q: VoxelWords,
+    batch_min: i64,
+    batch_shl: u32,
+    isa: Isa,
+}
+
+impl<T: Scalar> WordMaker<'_, T> {
+    /// The words of points `s..s + out.len()` into `out`.
+    fn block(&self, s: usize, out: &mut [u64]) {
+        let e = s + out.len();
+        match T::as_f32(&self.points[s..e]) {
+            Some(p) => voxel_words(self.isa, p, &self.q, s as u64, out),
+            None => out.iter_mut().zip(&self.points[s..e]).enumerate().for_each(|(j, (o, p))| *o = self.q.word(p.map(T::to_f64), (s + j) as u64)),
+        }
+        if let Some(b) = self.batch {
+            out.iter_mut().zip(&b[s..e]).for_each(|(o, &b)| *o += ((b as i64 - self.batch_min) as u64) << self.batch_shl);
+        }
+    }
+
+    /// The share of points, over a few blocks spread through the cloud, whose voxel differs from
+    /// the point before.
+    fn run_share(&self, plan: &WordPlan) -> f64 {
+        let n = self.points.len();
+        let len = BLOCK.min(n);
+        let mut buf = [0u64; BLOCK];
+        let (mut opened, mut seen) = (0usize, 0usize);
+        for k in 0..SAMPLE_BLOCKS {
+            let s = k * (n - len) / (SAMPLE_BLOCKS - 1);
+            let out = &mut buf[..len];
+            self.block(s, out);
+            opened += out.windows(2).filter(|w| plan.dense(w[0]) != plan.dense(w[1])).count();
+            seen += len - 1;
+        }
+        opened as f64 / seen.max(1) as f64
+    }
+}
+
+/// Quantises straight into sort words, sorts them, and reads voxels, counts and inverse off the
+/// sorted words: one word per run of consecutive points in one voxel ([`voxelize_runs`]) when
+/// the points come in scan order, else one per point ([`voxelize_points`]).
 fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
-    const BLOCK: usize = 256;
-    let n = points.len();
-    let words = word_buffer(n);
-    let ranges = sort_ranges(n);
-    let digit = plan.digit(0);
     let field = |f: usize| layout.field(f);
     let q = VoxelWords { size: v, min: [1, 2, 3].map(|f| field(f).0), shl: [1, 2, 3].map(|f| field(f).1 + plan.idx_bits) };
     let (batch_min, batch_shl) = (field(0).0, field(0).1 + plan.idx_bits);
-    let isa = Isa::detect();
+    let maker = WordMaker { points, batch, q, batch_min, batch_shl, isa: Isa::detect() };
+    if maker.run_share(plan) <= MAX_RUN_SHARE {
+        voxelize_runs(&maker, layout, plan)
+    } else {
+        voxelize_points(&maker, layout, plan)
+    }
+}
+
+/// One word per point: the words are stored and their first radix digit counted on the way;
+/// the count alternates between two histograms, as runs of points in one voxel would otherwise
+/// chain every increment on the one before through memory. The sort's spare buffer becomes the
+/// inverse. Three buffers of one word per point in all.
+fn voxelize_points<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
+    let n = maker.points.len();
+    let words = word_buffer(n);
+    let ranges = sort_ranges(n);
+    let digit = plan.digit(0);
     let hist = parallel::map_tasks(ranges.len(), |t| {
         let (mut h, mut h2) = (new_hist(), new_hist());
         let mut buf = [0u64; BLOCK];
@@ -191,13 +249,7 @@ fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]
         while s < r.end {
             let e = (s + BLOCK).min(r.end);
             let out = &mut buf[..e - s];
-            match T::as_f32(&points[s..e]) {
-                Some(p) => voxel_words(isa, p, &q, s as u64, out),
-                None => out.iter_mut().zip(&points[s..e]).enumerate().for_each(|(j, (o, p))| *o = q.word(p.map(T::to_f64), (s + j) as u64)),
-            }
-            if let Some(b) = batch {
-                out.iter_mut().zip(&b[s..e]).for_each(|(o, &b)| *o += ((b as i64 - batch_min) as u64) << batch_shl);
-            }
+            maker.block(s, out);
             let pairs = out.chunks_exact(2);
             if let [w] = pairs.remainder() {
                 h[WordPlan::bucket(*w, digit)] += 1;
@@ -214,6 +266,86 @@ fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]
     });
     let (sorted, spare) = sort_words(words, word_buffer(n), plan, &ranges, Some(hist));
     let (coords, counts, inverse) = unique_sorted(&sorted, plan, spare, |d| layout.coords_of(d));
+    Voxels { coords, inverse, counts, dropped: 0 }
+}
+
+/// One word per run of consecutive points in one voxel; the sort, the heaviest step, then only
+/// sees the runs (the real KITTI scan has 0.35 runs per point at 0.2 m: 1.3x faster than
+/// [`voxelize_points`] at one and two threads), and each run's row is expanded to its points
+/// at the end.
+///
+/// Each task keeps its runs in its own part of the word buffer (slot = the task's first point +
+/// run number), every point storing its run's word and length into the current slot, so the
+/// loop has no branch. A run never crosses a task boundary, so the split (the thread count)
+/// changes which runs there are, never the result.
+fn voxelize_runs<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
+    let n = maker.points.len();
+    let words = word_buffer(n);
+    let lens: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
+    let ranges = sort_ranges(n);
+    let digit = plan.digit(0);
+    let (w_all, l_all): (&[AtomicU64], &[AtomicU32]) = (&words, &lens);
+    let per_task = parallel::map_tasks(ranges.len(), |t| {
+        let mut buf = [0u64; BLOCK];
+        let r = ranges[t].clone();
+        // `prev` starts as no dense key (they are below 2^(64 - idx_bits)), so point 0 opens run 1
+        let (mut runs, mut prev, mut run_first) = (0usize, u64::MAX, r.start);
+        let mut s = r.start;
+        while s < r.end {
+            let e = (s + BLOCK).min(r.end);
+            let out = &mut buf[..e - s];
+            maker.block(s, out); // (the point's index in the low bits gives way to the run's slot)
+            for (i, &w) in (s..e).zip(out.iter()) {
+                let d = plan.dense(w);
+                let new = d != prev;
+                runs += new as usize;
+                run_first = if new { i } else { run_first };
+                prev = d;
+                let slot = r.start + runs - 1;
+                w_all[slot].store(plan.word(d, slot), Relaxed);
+                l_all[slot].store((i + 1 - run_first) as u32, Relaxed);
+            }
+            s = e;
+        }
+        // the first digit of the runs' words, two histograms in turn (as in `voxelize_points`)
+        let (mut h, mut h2) = (new_hist(), new_hist());
+        let pairs = w_all[r.start..r.start + runs].chunks_exact(2);
+        if let [w] = pairs.remainder() {
+            h[WordPlan::bucket(w.load(Relaxed), digit)] += 1;
+        }
+        for w in pairs {
+            h[WordPlan::bucket(w[0].load(Relaxed), digit)] += 1;
+            h2[WordPlan::bucket(w[1].load(Relaxed), digit)] += 1;
+        }
+        h.iter_mut().zip(h2.iter()).for_each(|(a, b)| *a += b);
+        (h, runs)
+    });
+    let segments: Vec<std::ops::Range<usize>> = ranges.iter().zip(&per_task).map(|(r, &(_, runs))| r.start..r.start + runs).collect();
+    let total = segments.iter().map(|r| r.len()).sum();
+    let hist = per_task.into_iter().map(|(h, _)| h).collect();
+    let (sorted, spare) = sort_segments(words, word_buffer(n), plan, &segments, Some(hist), total);
+    // `spare` (n slots) takes each run's voxel row, at the run's slot
+    let (coords, counts) = unique_sorted_into(&sorted[..total], plan, &spare, |d| layout.coords_of(d), |slot| lens[slot].load(Relaxed));
+    let mut inverse = vec![0i64; n];
+    let pieces = split_lengths(&mut inverse, &ranges.iter().map(|r| r.len()).collect::<Vec<_>>());
+    parallel::for_each_owned(pieces, |t, piece| {
+        // Each run stores WIDE copies of its row at once and the next run overwrites the excess
+        // (a branch on every run's length would be mispredicted at every other run); the last
+        // WIDE points and longer runs take the plain loop.
+        const WIDE: usize = 4;
+        let mut at = 0;
+        for slot in segments[t].clone() {
+            let len = lens[slot].load(Relaxed) as usize;
+            let row = spare[slot].load(Relaxed) as i64;
+            if len <= WIDE && at + WIDE <= piece.len() {
+                piece[at..at + WIDE].copy_from_slice(&[row; WIDE]);
+            } else {
+                piece[at..at + len].fill(row);
+            }
+            at += len;
+        }
+        debug_assert_eq!(at, piece.len(), "the runs of a task cover its points");
+    });
     Voxels { coords, inverse, counts, dropped: 0 }
 }
 
@@ -401,6 +533,35 @@ mod tests {
         assert!(one.coords.len() > 100_000);
         assert_eq!(one, two);
         assert_eq!(one, three);
+    }
+
+    #[test]
+    fn runs_of_points_in_one_voxel_match_brute_force_at_any_thread_count() {
+        // Scan-like order (a walk: about ten points in a row per voxel, runs across the tasks'
+        // boundaries), and every point in one voxel (no radix digit left), with and without
+        // batch ids in blocks; 70k points make up to four tasks.
+        let mut rng = Lcg::new(5);
+        let n = 70_000;
+        let mut at = [0.0f32; 3];
+        let walk: Vec<[f32; 3]> = (0..n)
+            .map(|_| {
+                at.iter_mut().for_each(|a| *a += rng.uniform(-0.01, 0.03));
+                at
+            })
+            .collect();
+        let one_voxel: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(0.01, 0.19), rng.uniform(0.01, 0.19), rng.uniform(0.01, 0.19)]).collect();
+        let batch: Vec<i32> = (0..n).map(|i| (i * 3 / n) as i32).collect();
+        for threads in [1, 2, 3, 5] {
+            crate::set_num_threads(threads);
+            for pts in [&walk, &one_voxel] {
+                let want = brute(pts, [0.2; 3], None);
+                assert_eq!(voxelize(pts, [0.2; 3]).unwrap(), want, "{threads} threads");
+                let got = voxelize_with_params(pts, [0.2; 3], Some(&batch), VoxelizeParams::default()).unwrap();
+                assert_eq!(got, brute(pts, [0.2; 3], Some(&batch)), "{threads} threads, batches");
+            }
+        }
+        let runs = 1 + walk.windows(2).filter(|w| brute(w, [0.2; 3], None).coords.len() == 2).count();
+        assert!(runs < n / 5, "the walk has {runs} runs: too few points per run to test runs");
     }
 
     #[test]
