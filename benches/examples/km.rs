@@ -1,6 +1,6 @@
 //! Repeats one kernel map for profiling. Usage: km threads voxel k stride(1|2) shuffled(0|1) reps [map|plan|caller-plan]
 //! (`plan`: the fused conv's map and plan, `kernel_map_ordered` + `ConvPlan::from_ordered_map`; `caller-plan`: `kernel_map` +
-//! `ConvPlan::from_map`)
+//! `ConvPlan::from_map`); `KM_SLEEP_MS=m` sleeps m ms before each timed call
 use tenext_core::*;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -18,7 +18,8 @@ fn main() {
     }
     let out = if stride == 1 { c.clone() } else { downsample(&c, stride, 1).unwrap().coords };
     let c0 = cpu_ms();
-    let mut t: Vec<f64> = (0..reps).map(|_| { let s = std::time::Instant::now();
+    let sleep_ms: u64 = std::env::var("KM_SLEEP_MS").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mut t: Vec<f64> = (0..reps).map(|_| { if sleep_ms > 0 { std::thread::sleep(std::time::Duration::from_millis(sleep_ms)); } let s = std::time::Instant::now();
         let target = if stride == 1 { &c } else { &out };
         match mode.as_str() {
             "plan" => { std::hint::black_box(ConvPlan::from_ordered_map(kernel_map_ordered(&c, target, KernelMapParams::new(k)).unwrap(), c.len(), target.len()).unwrap()); }

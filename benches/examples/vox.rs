@@ -1,6 +1,6 @@
 //! Voxelize timing of the real scan. Usage: vox [threads] [reps] [voxel m, 0.05]; prints median and min.
 //! `VOX_SHUFFLE=1` shuffles the points first (scan order against random order); `VOX_REPEAT=k`
-//! voxelizes k copies of the scan side by side.
+//! voxelizes k copies of the scan side by side; `VOX_SLEEP_MS=m` sleeps m ms before each timed call.
 use tenext_core::*;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -23,7 +23,8 @@ fn main() {
     }
     set_num_threads(threads);
     let c0 = cpu_ms();
-    let mut t: Vec<f64> = (0..reps).map(|_| { let s = std::time::Instant::now(); std::hint::black_box(voxelize(&pts, [v; 3]).unwrap()); s.elapsed().as_secs_f64() * 1e3 }).collect();
+    let sleep_ms: u64 = std::env::var("VOX_SLEEP_MS").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mut t: Vec<f64> = (0..reps).map(|_| { if sleep_ms > 0 { std::thread::sleep(std::time::Duration::from_millis(sleep_ms)); } let s = std::time::Instant::now(); std::hint::black_box(voxelize(&pts, [v; 3]).unwrap()); s.elapsed().as_secs_f64() * 1e3 }).collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!("median {:.3} ms, min {:.3} ms, cpu {:.3} ms/rep", t[reps / 2], t[0], (cpu_ms() - c0) / reps as f64);
 }
