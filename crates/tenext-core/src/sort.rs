@@ -483,8 +483,7 @@ where
     let (mut ukeys, mut counts) = (vec![K::default(); m], vec![0u32; m]);
     let first: Vec<usize> = runs.counts.iter().scan(0, |s, &c| Some(std::mem::replace(s, *s + c))).collect();
     let pieces: Vec<_> = split_lengths(&mut ukeys, &runs.counts).into_iter().zip(split_lengths(&mut counts, &runs.counts)).collect();
-    // slices, not `&Vec`s, so that the stores leave their pointers in registers
-    let inv = inverse;
+    // (`sorted` and `inverse` are slices, not `&Vec`s, so that the stores leave their pointers in registers)
     parallel::for_each_owned(pieces, |t, (uk, cn)| {
         let r = runs.pieces[t].clone();
         if r.is_empty() {
@@ -508,7 +507,7 @@ where
             }
             let i = plan.index(w);
             count += weight(i);
-            inv[i].store(row, Relaxed);
+            inverse[i].store(row, Relaxed);
         }
         cn[v] = count;
     });

@@ -271,8 +271,8 @@ fn voxelize_points<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, pl
 
 /// One word per run of consecutive points in one voxel; the sort, the heaviest step, then only
 /// sees the runs (the real KITTI scan has 0.35 runs per point at 0.2 m: 1.3x faster than
-/// [`voxelize_points`] at one and two threads), and each run's row is expanded to its points
-/// at the end.
+/// [`voxelize_points`] back to back at one and two threads; after a pause both wait on cold
+/// memory alike), and each run's row is expanded to its points at the end.
 ///
 /// Each task keeps its runs in its own part of the word buffer (slot = the task's first point +
 /// run number), every point storing its run's word and length into the current slot, so the
