@@ -156,8 +156,8 @@ def test_real_scans_voxelize_like_brute_force(shared_data, capsys):
         np.testing.assert_array_equal(coords, ref_coords, err_msg=str(path))
         np.testing.assert_array_equal(inverse, ref_inverse, err_msg=str(path))
         # scan order: most scans take the core's runs-of-points path, whose counts add run lengths
-        _, _, counts_, _ = ops.voxelize_with_counts(xyz, 0.2)
-        np.testing.assert_array_equal(counts_, np.bincount(ref_inverse, minlength=len(ref_coords)), err_msg=str(path))
+        _, _, voxel_counts, _ = ops.voxelize_with_counts(xyz, 0.2)
+        np.testing.assert_array_equal(voxel_counts, np.bincount(ref_inverse, minlength=len(ref_coords)), err_msg=str(path))
         counts[str(path.relative_to(shared_data))] = (len(xyz), len(coords))
     with capsys.disabled():
         print()

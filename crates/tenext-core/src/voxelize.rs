@@ -10,7 +10,7 @@ use crate::key::{pack_unchecked, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
 use crate::parallel;
 use crate::simd::{point_bounds, voxel_words, Isa, VoxelWords};
 use crate::sort::{
-    new_hist, sort_ranges, sort_segments, sort_words, split_lengths, unique, unique_sorted, unique_sorted_into, word_buffer, DenseLayout, FieldRange, WordPlan,
+    new_hist, sort_ranges, sort_segments, sort_words, split_lengths, unique, unique_sorted, unique_sorted_into, word_buffer, DenseLayout, FieldRange, Hist, WordPlan,
 };
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
@@ -199,15 +199,16 @@ impl<T: Scalar> WordMaker<'_, T> {
         }
     }
 
-    /// The share of points, over a few blocks spread through the cloud, whose voxel differs from
-    /// the point before.
+    /// The share of points, over up to [`SAMPLE_BLOCKS`] blocks spread through the cloud (never
+    /// more points than it has), whose voxel differs from the point before.
     fn run_share(&self, plan: &WordPlan) -> f64 {
         let n = self.points.len();
         let len = BLOCK.min(n);
+        let blocks = SAMPLE_BLOCKS.min(n / len);
         let mut buf = [0u64; BLOCK];
         let (mut opened, mut seen) = (0usize, 0usize);
-        for k in 0..SAMPLE_BLOCKS {
-            let s = k * (n - len) / (SAMPLE_BLOCKS - 1);
+        for k in 0..blocks {
+            let s = k * (n - len) / (blocks - 1).max(1);
             let out = &mut buf[..len];
             self.block(s, out);
             opened += out.windows(2).filter(|w| plan.dense(w[0]) != plan.dense(w[1])).count();
@@ -232,10 +233,23 @@ fn voxelize_fast<T: Scalar>(points: &[[T; 3]], v: [f64; 3], batch: Option<&[i32]
     }
 }
 
-/// One word per point: the words are stored and their first radix digit counted on the way;
-/// the count alternates between two histograms, as runs of points in one voxel would otherwise
-/// chain every increment on the one before through memory. The sort's spare buffer becomes the
-/// inverse. Three buffers of one word per point in all.
+/// Adds every word's digit `digit` to `h` and `h2` in turn (summed by the caller): runs of points
+/// in one voxel would otherwise chain every increment on the one before through memory.
+#[inline(always)]
+fn count_digit<W>(words: &[W], word: impl Fn(&W) -> u64, digit: (u32, u64), h: &mut Hist, h2: &mut Hist) {
+    let pairs = words.chunks_exact(2);
+    if let [w] = pairs.remainder() {
+        h[WordPlan::bucket(word(w), digit)] += 1;
+    }
+    for w in pairs {
+        h[WordPlan::bucket(word(&w[0]), digit)] += 1;
+        h2[WordPlan::bucket(word(&w[1]), digit)] += 1;
+    }
+}
+
+/// One word per point: the words are stored and their first radix digit counted on the way
+/// ([`count_digit`]). The sort's spare buffer becomes the inverse. Three buffers of one word per
+/// point in all.
 fn voxelize_points<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, plan: &WordPlan) -> Voxels {
     let n = maker.points.len();
     let words = word_buffer(n);
@@ -250,14 +264,7 @@ fn voxelize_points<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, pl
             let e = (s + BLOCK).min(r.end);
             let out = &mut buf[..e - s];
             maker.block(s, out);
-            let pairs = out.chunks_exact(2);
-            if let [w] = pairs.remainder() {
-                h[WordPlan::bucket(*w, digit)] += 1;
-            }
-            for w in pairs {
-                h[WordPlan::bucket(w[0], digit)] += 1;
-                h2[WordPlan::bucket(w[1], digit)] += 1;
-            }
+            count_digit(out, |&w| w, digit, &mut h, &mut h2);
             words[s..e].iter().zip(out.iter()).for_each(|(a, &w)| a.store(w, Relaxed));
             s = e;
         }
@@ -307,16 +314,9 @@ fn voxelize_runs<T: Scalar>(maker: &WordMaker<'_, T>, layout: &DenseLayout, plan
             }
             s = e;
         }
-        // the first digit of the runs' words, two histograms in turn (as in `voxelize_points`)
+        // the first digit of the runs' words
         let (mut h, mut h2) = (new_hist(), new_hist());
-        let pairs = w_all[r.start..r.start + runs].chunks_exact(2);
-        if let [w] = pairs.remainder() {
-            h[WordPlan::bucket(w.load(Relaxed), digit)] += 1;
-        }
-        for w in pairs {
-            h[WordPlan::bucket(w[0].load(Relaxed), digit)] += 1;
-            h2[WordPlan::bucket(w[1].load(Relaxed), digit)] += 1;
-        }
+        count_digit(&w_all[r.start..r.start + runs], |w| w.load(Relaxed), digit, &mut h, &mut h2);
         h.iter_mut().zip(h2.iter()).for_each(|(a, b)| *a += b);
         (h, runs)
     });
