@@ -9,7 +9,7 @@ dev:            ## build the extension in release mode into the active venv (edi
 test: test-rust test-python
 
 test-rust:
-	cargo test --workspace --exclude tenext-py --release
+	cargo test --workspace --exclude tenext-py --profile test-checked
 
 test-python:
 	$(PYTHON) -m pytest -q

@@ -343,7 +343,15 @@ pub(crate) struct Sorted {
 /// key and index do not fit one word.
 type Words = (Vec<AtomicU64>, WordPlan, DenseLayout, Vec<Range<usize>>, Vec<Hist>);
 
+/// Below this many keys a comparison sort beats building radix words.
+const MIN_RADIX: usize = 64;
+
+/// The words of `keys` (see [`Words`]); `None` for fewer than [`MIN_RADIX`] keys (so never for an
+/// empty slice, whose field range is empty) or when key and index do not fit one word.
 fn build_words(keys: &[u64]) -> Option<Words> {
+    if keys.len() < MIN_RADIX {
+        return None;
+    }
     let layout = DenseLayout::new(&FieldRange::of_keys(keys));
     words_of(keys.len(), layout, |i| layout.dense(keys[i]))
 }
@@ -382,7 +390,7 @@ fn words_of(n: usize, layout: DenseLayout, dense: impl Fn(usize) -> u64 + Sync) 
 
 /// Sorts coordinate keys (at most `u32::MAX` of them), stable.
 pub(crate) fn argsort(keys: &[u64]) -> Sorted {
-    match build_words(keys).filter(|_| keys.len() >= 64) {
+    match build_words(keys) {
         Some(words) => sorted_of_words(words),
         None => comparison_argsort(keys),
     }
@@ -393,7 +401,8 @@ pub(crate) fn argsort(keys: &[u64]) -> Sorted {
 /// every row into a key and taking the keys' range first (two passes of a small map's sort).
 pub(crate) fn argsort_coords(coords: &[[i32; 4]], range: &FieldRange) -> Sorted {
     let layout = DenseLayout::new(range);
-    match words_of(coords.len(), layout, |i| layout.dense_of_coords(coords[i])).filter(|_| coords.len() >= 64) {
+    let words = (coords.len() >= MIN_RADIX).then(|| words_of(coords.len(), layout, |i| layout.dense_of_coords(coords[i]))).flatten();
+    match words {
         Some(words) => sorted_of_words(words),
         None => argsort(&crate::key::pack_all(coords)),
     }
@@ -449,7 +458,7 @@ pub(crate) struct Unique {
 /// Sorts and de-duplicates `keys`.
 pub(crate) fn unique(keys: &[u64]) -> Unique {
     let n = keys.len();
-    let Some((words, plan, layout, ranges, hist)) = build_words(keys).filter(|_| n >= 64) else {
+    let Some((words, plan, layout, ranges, hist)) = build_words(keys) else {
         return unique_of_sorted(&comparison_argsort(keys));
     };
     let (sorted, spare) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
