@@ -16,11 +16,13 @@ __all__ = [
     "downsample",
     "get_num_threads",
     "kernel_map",
+    "kernel_map_plan",
     "kernel_offsets",
     "layer_norm",
     "linear",
     "plan_rrt",
     "screen_points",
+    "set_doze_ms",
     "set_linger_us",
     "set_num_threads",
     "strided_map_from_downsample",
@@ -107,6 +109,7 @@ def layer_norm(
 ) -> npt.NDArray[np.float32]: ...
 def set_num_threads(n: int) -> None: ...
 def set_linger_us(us: int) -> None: ...
+def set_doze_ms(ms: int) -> None: ...
 def get_num_threads() -> int: ...
 def build_info() -> dict[str, Any]: ...
 

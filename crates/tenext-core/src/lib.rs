@@ -70,7 +70,7 @@ pub use kernel_map::{
     OrderedMap, MAX_KERNEL_SIZE, MIN_PAIRS_PER_ROW_SORTED,
 };
 pub use key::{check_coords, pack_key, unpack_key, BATCH_MAX, COORD_MAX, COORD_MIN};
-pub use parallel::{num_threads, set_linger_us, set_num_threads};
+pub use parallel::{awake_workers, num_threads, set_doze_ms, set_linger_us, set_num_threads};
 pub use rrt::{plan_rrt, RrtParams, RrtResult, MAX_PLANNING_EXTENT};
 pub use screen::{screen_points, PointFilter, ScreenedPoints};
 pub use simd::{simd_isa, Isa};

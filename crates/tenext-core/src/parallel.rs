@@ -19,7 +19,15 @@ use std::time::Instant;
 struct PoolState {
     pid: u32,
     threads: usize,
-    pool: Option<Arc<rayon::ThreadPool>>,
+    pool: Option<Arc<Pool>>,
+}
+
+/// The rayon pool and how many of its workers are inside a linger job now (lingering or dozing;
+/// see [`linger`]). The count belongs to its pool: workers of a replaced pool finishing their
+/// linger job cannot keep a new pool's workers from lingering.
+struct Pool {
+    workers: rayon::ThreadPool,
+    awake: Arc<AtomicUsize>,
 }
 
 static STATE: Mutex<PoolState> = Mutex::new(PoolState { pid: 0, threads: 0, pool: None });
@@ -73,7 +81,7 @@ pub fn num_threads() -> usize {
 }
 
 /// The pool to run on, or `None` for sequential execution.
-fn current_pool() -> Option<Arc<rayon::ThreadPool>> {
+fn current_pool() -> Option<Arc<Pool>> {
     let threads = num_threads();
     if threads <= 1 {
         return None;
@@ -93,7 +101,7 @@ fn current_pool() -> Option<Arc<rayon::ThreadPool>> {
             .thread_name(|i| format!("tenext-{i}"))
             .build()
         {
-            Ok(p) => st.pool = Some(Arc::new(p)),
+            Ok(p) => st.pool = Some(Arc::new(Pool { workers: p, awake: Arc::new(AtomicUsize::new(0)) })),
             Err(_) => return None, // cannot spawn threads: run sequentially, never fail
         }
     }
@@ -115,14 +123,20 @@ fn epoch() -> Instant {
     *EPOCH.get_or_init(Instant::now)
 }
 
-fn linger_us() -> u64 {
-    let v = LINGER_US.load(Ordering::Relaxed);
+/// A setting kept in `cell` (`u64::MAX` = not set yet): read once from the environment variable
+/// `var`, else `default`, unless a setter stored a value first.
+fn setting(cell: &AtomicU64, var: &str, default: u64) -> u64 {
+    let v = cell.load(Ordering::Relaxed);
     if v != u64::MAX {
         return v;
     }
-    let v = std::env::var("TENEXT_LINGER_US").ok().and_then(|s| s.trim().parse().ok()).unwrap_or(DEFAULT_LINGER_US);
-    LINGER_US.store(v, Ordering::Relaxed);
+    let v = std::env::var(var).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(default);
+    cell.store(v, Ordering::Relaxed);
     v
+}
+
+fn linger_us() -> u64 {
+    setting(&LINGER_US, "TENEXT_LINGER_US", DEFAULT_LINGER_US)
 }
 
 /// Sets how long (microseconds; 0 = not at all) the pool's workers keep looking for work after a
@@ -141,28 +155,100 @@ pub fn set_linger_us(us: u64) {
     LINGER_US.store(us.min(1_000_000), Ordering::Relaxed);
 }
 
-/// After a call on `pool`: extend the linger window and, unless the workers are lingering already,
-/// start one linger job per worker. A job spins (yielding the core each round) until the window
-/// closes, running any job that arrives meanwhile; a linger job started inside another is a no-op,
-/// so lingering never nests.
-fn linger(pool: &rayon::ThreadPool) {
-    let us = linger_us();
-    if us == 0 {
+/// How long, in milliseconds, the workers doze after their linger window (see [`linger`]).
+const DEFAULT_DOZE_MS: u64 = 250;
+static DOZE_MS: AtomicU64 = AtomicU64::new(u64::MAX);
+/// End of the current doze window, in nanoseconds since [`epoch`].
+static DOZE_UNTIL_NS: AtomicU64 = AtomicU64::new(0);
+/// How long a dozing worker sleeps between two looks for work.
+const DOZE_POLL: std::time::Duration = std::time::Duration::from_micros(200);
+
+fn doze_ms() -> u64 {
+    setting(&DOZE_MS, "TENEXT_DOZE_MS", DEFAULT_DOZE_MS)
+}
+
+/// Sets how long (milliseconds; 0 = not at all) the pool's workers doze after their linger window
+/// before they go to sleep (default 250, or `TENEXT_DOZE_MS`).
+///
+/// A dozing worker sleeps 200 microseconds at a time and looks for work in between. It exists
+/// because of how a sleeping worker is woken: on the 2-vCPU VM this was built on, a rayon worker
+/// asleep longer than the linger window started its job 1.8-3.9 ms after a call posted it (the
+/// guest wakes it onto the caller's busy vCPU, where it waits for a scheduler tick), longer than
+/// a whole 3^3 kernel map, so the first call after a pause ran on the caller alone. A dozer
+/// wakes on its own timer, on its own vCPU, typically within 0.2 ms, at a cost of 10-14 ms of CPU
+/// time over a 250 ms window (about 5% of one core).
+///
+/// ```
+/// tenext_core::set_doze_ms(0);
+/// tenext_core::set_doze_ms(250);
+/// ```
+pub fn set_doze_ms(ms: u64) {
+    DOZE_MS.store(ms.min(60_000), Ordering::Relaxed);
+}
+
+/// How many pool workers are lingering or dozing right now (0 once both windows have closed).
+///
+/// ```
+/// assert!(tenext_core::awake_workers() < 1024);
+/// ```
+pub fn awake_workers() -> usize {
+    lock().pool.as_ref().map_or(0, |p| p.awake.load(Ordering::SeqCst))
+}
+
+/// Whether a linger job should go on at `now`: `Some(true)` spinning, `Some(false)` dozing.
+fn linger_phase(now: u64) -> Option<bool> {
+    if now < LINGER_UNTIL_NS.load(Ordering::SeqCst) {
+        Some(true)
+    } else if now < DOZE_UNTIL_NS.load(Ordering::SeqCst) {
+        Some(false)
+    } else {
+        None
+    }
+}
+
+/// After a call on `pool`: extend the linger and doze windows and, unless the workers are still
+/// in them, start one linger job per worker. A job spins (yielding the core each round) until the
+/// linger window closes, then dozes until the doze window closes, running any job that arrives
+/// meanwhile; a linger job started inside another is a no-op, so lingering never nests.
+///
+/// A worker leaving its job first uncounts itself and then reads the windows once more, while a
+/// caller first extends the windows and then reads the count (both sequentially consistent): so
+/// either the caller sees no worker awake and posts new jobs, or the worker sees the extension
+/// and stays. A window extended while a worker leaves is never lost.
+fn linger(pool: &Pool) {
+    let linger_ns = linger_us() * 1000;
+    let doze_ns = doze_ms() * 1_000_000;
+    if linger_ns == 0 && doze_ns == 0 {
         return;
     }
     let now = epoch().elapsed().as_nanos() as u64;
-    let previous = LINGER_UNTIL_NS.swap(now + us * 1000, Ordering::AcqRel);
-    if previous > now {
-        return; // the workers are still lingering: they now stay longer
+    LINGER_UNTIL_NS.store(now + linger_ns, Ordering::SeqCst);
+    DOZE_UNTIL_NS.store(now + linger_ns + doze_ns, Ordering::SeqCst);
+    if pool.awake.load(Ordering::SeqCst) != 0 {
+        return; // the workers are still awake: they now stay longer
     }
-    pool.spawn_broadcast(|_| {
+    let awake = Arc::clone(&pool.awake);
+    pool.workers.spawn_broadcast(move |_| {
         if IN_LINGER.with(|f| f.replace(true)) {
             return;
         }
-        while (epoch().elapsed().as_nanos() as u64) < LINGER_UNTIL_NS.load(Ordering::Acquire) {
+        awake.fetch_add(1, Ordering::SeqCst);
+        loop {
+            let phase = match linger_phase(epoch().elapsed().as_nanos() as u64) {
+                Some(p) => p,
+                None => {
+                    awake.fetch_sub(1, Ordering::SeqCst);
+                    if linger_phase(epoch().elapsed().as_nanos() as u64).is_none() {
+                        break;
+                    }
+                    awake.fetch_add(1, Ordering::SeqCst);
+                    continue;
+                }
+            };
             match rayon::yield_now() {
                 Some(rayon::Yield::Executed) => {}
-                _ => std::thread::yield_now(),
+                _ if phase => std::thread::yield_now(),
+                _ => std::thread::sleep(DOZE_POLL),
             }
         }
         IN_LINGER.with(|f| f.set(false));
@@ -189,9 +275,9 @@ fn run_tasks(n_tasks: usize, task: &(dyn Fn(usize) + Sync)) {
         return;
     };
     let team = Arc::new(Team::new(n_tasks, task));
-    for _ in 0..pool.current_num_threads().min(n_tasks - 1) {
+    for _ in 0..pool.workers.current_num_threads().min(n_tasks - 1) {
         let helper = Arc::clone(&team);
-        pool.spawn(move || helper.help());
+        pool.workers.spawn(move || helper.help());
     }
     team.work();
     let mut spins = 0u32;

@@ -19,7 +19,7 @@ mod _core {
     #[pymodule_export]
     use crate::dense::{layer_norm, linear};
     #[pymodule_export]
-    use crate::runtime::{build_info, get_num_threads, set_linger_us, set_num_threads};
+    use crate::runtime::{build_info, get_num_threads, set_doze_ms, set_linger_us, set_num_threads};
     #[pymodule_export]
     use crate::spatial::{plan_rrt, PyKdTree, PySupport};
     #[pymodule_export]

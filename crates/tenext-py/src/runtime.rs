@@ -14,6 +14,11 @@ pub fn set_linger_us(us: u64) {
 }
 
 #[pyfunction]
+pub fn set_doze_ms(ms: u64) {
+    tenext_core::set_doze_ms(ms);
+}
+
+#[pyfunction]
 pub fn get_num_threads() -> usize {
     tenext_core::num_threads()
 }
