@@ -59,3 +59,8 @@ def test_empty_and_single_point_scans_still_give_a_picture(tmp_path, n_points: i
     pts = np.zeros((n_points, 3))
     out = write_bev_png(tmp_path / "e.png", pts, np.zeros(n_points, dtype=np.uint8), "empty")
     assert Image.open(out).size[0] > 200
+
+
+def test_a_class_without_a_colour_is_an_error() -> None:
+    with pytest.raises(ValueError, match="classes must lie in 0..4"):
+        bev_image(np.zeros((2, 3)), np.array([0, 9], dtype=np.uint8), 5.0)

@@ -41,6 +41,10 @@ def _top_classes(xyz: np.ndarray, classes: np.ndarray, extent: float, cell: floa
     a cell keeps the largest value (`np.maximum.at`), so the result does not depend on the order in
     which NumPy applies repeated indices, which it does not promise.
     """
+    classes = np.asarray(classes)
+    if classes.size and not 0 <= int(classes.min()) <= int(classes.max()) < len(CLASS_COLORS):
+        raise ValueError(f"classes must lie in 0..{len(CLASS_COLORS) - 1} (tenext.viz.point_classes), "
+                         f"got {int(classes.min())}..{int(classes.max())}")
     n = int(np.ceil(2 * extent / cell))
     col = np.floor((xyz[:, 0] + extent) / cell).astype(np.int64)
     row = np.floor((extent - xyz[:, 1]) / cell).astype(np.int64)
@@ -48,7 +52,7 @@ def _top_classes(xyz: np.ndarray, classes: np.ndarray, extent: float, cell: floa
     z = xyz[inside, 2]
     height = np.clip((z - (z.min() if z.size else 0.0)) * 1000.0, 0, 2.0**40).astype(np.int64) + 1
     top = np.zeros(n * n, dtype=np.int64)
-    np.maximum.at(top, row[inside] * n + col[inside], (height << 3) | np.asarray(classes)[inside].astype(np.int64))
+    np.maximum.at(top, row[inside] * n + col[inside], (height << 3) | classes[inside].astype(np.int64))
     return top.reshape(n, n)
 
 
