@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 from tenext.viz import CLASS_COLORS, write_bev_png
-from tenext.viz.bev import MARGIN, TITLE_LINE, bev_image, bev_picture
+from tenext.viz.bev import GRID_RGB, MARGIN, TITLE_LINE, bev_image, bev_picture
 from tenext.viz.colors import FALSE_POSITIVE, NOT_TRAVERSABLE, TRAVERSABLE
 
 
@@ -39,6 +39,10 @@ def test_the_picture_puts_points_where_their_coordinates_say(tmp_path) -> None:
     assert pic.shape[1] >= MARGIN["left"] + n + MARGIN["right"]
     row, col = top + int((15.0 + 3.05) / 0.1), MARGIN["left"] + int((6.05 + 15.0) / 0.1)
     assert tuple(pic[row, col]) == tuple(CLASS_COLORS[NOT_TRAVERSABLE])
+    # the 5 m grid: y = 10 m on row (15 - 10) / 0.1, x = 5 m on column (5 + 15) / 0.1, beyond the ground
+    left = MARGIN["left"]
+    assert tuple(pic[top + 50, left + 5]) == GRID_RGB and tuple(pic[top + 51, left + 5]) == (255, 255, 255)
+    assert tuple(pic[top + 5, left + 200]) == GRID_RGB and tuple(pic[top + 5, left + 201]) == (255, 255, 255)
     colours = {tuple(c) for c in pic.reshape(-1, 3)}
     assert tuple(CLASS_COLORS[TRAVERSABLE]) in colours
     assert tuple(CLASS_COLORS[FALSE_POSITIVE]) not in colours, "the legend lists only classes present"

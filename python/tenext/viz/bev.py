@@ -118,10 +118,11 @@ def bev_picture(points: np.ndarray, classes: np.ndarray, title: str, *, with_tru
 
     step = _grid_step(extent)
     marks = np.arange(np.ceil(-extent / step), np.floor(extent / step) + 1) * step
-    at = np.clip(((marks + extent) / cell).astype(np.int64), 0, n - 1)  # column of x = m; row of y = -m
+    col_at = np.clip(np.floor((marks + extent) / cell).astype(np.int64), 0, n - 1)  # the pixel column of x = m
+    row_at = np.clip(np.floor((extent - marks) / cell).astype(np.int64), 0, n - 1)  # the pixel row of y = m
     lines = np.zeros((n, n), dtype=bool)
-    lines[:, at] = True
-    lines[at, :] = True
+    lines[:, col_at] = True
+    lines[row_at, :] = True
     img[lines & (top_cls == 0)] = GRID_RGB
 
     title_lines = title.split("\n")
@@ -133,12 +134,11 @@ def bev_picture(points: np.ndarray, classes: np.ndarray, title: str, *, with_tru
     canvas.paste(Image.fromarray(img), (left, top))
     draw = ImageDraw.Draw(canvas)
     draw.rectangle((left - 1, top - 1, left + n, top + n), outline=TEXT_RGB)
-    for m, px in zip(marks, at, strict=True):
+    for m, col, row in zip(marks, col_at, row_at, strict=True):
         label = f"{m:g}"
-        x = left + int(px)
+        x, y = left + int(col), top + int(row)
         draw.line((x, top + n, x, top + n + 5), fill=TEXT_RGB)
         draw.text((x, top + n + 7), label, fill=TEXT_RGB, font=small, anchor="ma")
-        y = top + (n - 1 - int(px))  # y = m lies on the row of -m
         draw.line((left - 6, y, left - 1, y), fill=TEXT_RGB)
         draw.text((left - 8, y), label, fill=TEXT_RGB, font=small, anchor="rm")
     draw.text((left + n // 2, top + n + 26), "x (m)", fill=TEXT_RGB, font=small, anchor="ma")
@@ -150,12 +150,12 @@ def bev_picture(points: np.ndarray, classes: np.ndarray, title: str, *, with_tru
     draw.polygon([(sx + 8, sy), (sx - 6, sy - 6), (sx - 6, sy + 6)], fill="black")
 
     names = GT_NAMES if with_truth else CLASS_NAMES
-    present = sorted(set(np.unique(np.asarray(classes)).tolist()))
+    present = np.unique(cls).tolist()  # the classes of the points drawn
     if present:
         rows = [names[c] for c in present]
-        width = max(int(draw.textlength(t, font=small)) for t in rows) + 34
-        x0, y0 = left + n - width - 8, top + 8
-        draw.rectangle((x0, y0, x0 + width, y0 + 8 + 20 * len(rows)), fill="white", outline=(150, 150, 150))
+        legend_width = max(int(draw.textlength(t, font=small)) for t in rows) + 34
+        x0, y0 = left + n - legend_width - 8, top + 8
+        draw.rectangle((x0, y0, x0 + legend_width, y0 + 8 + 20 * len(rows)), fill="white", outline=(150, 150, 150))
         for i, (c, text) in enumerate(zip(present, rows, strict=True)):
             yy = y0 + 6 + 20 * i
             draw.rectangle((x0 + 8, yy + 2, x0 + 20, yy + 14), fill=tuple(int(v) for v in CLASS_COLORS[c]))
