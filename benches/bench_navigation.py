@@ -270,6 +270,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="re-plans per task before the loop gives up (default %(default)s)")
     ap.add_argument("--step-height", type=float, default=LoopParams.step_height,
                     help="floor cells this much (m) above or below a neighbour are obstacles (0: off; default %(default)s)")
+    ap.add_argument("--step-flat", type=float, default=LoopParams.step_flat,
+                    help="a step counts only where its higher cell's returns lie within this height (m) of one another "
+                         "(0: any; default %(default)s)")
+    ap.add_argument("--step-returns", type=int, default=LoopParams.step_returns,
+                    help="...and number at least this many (default %(default)s)")
     ap.add_argument("--frontier-probe", type=float, default=LoopParams.frontier_probe,
                     help="where the loop would stop, explore the frontier: unknown ground this far (m) around a tree "
                          "node (0: off; default %(default)s)")
@@ -281,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     init = (args.model, args.threshold, 1 if workers > 1 else 2, args.weights)
     loop = dict(height_band=band, revise_cell=args.revise_cell, revise_floor=args.revise_floor, revise_reach=args.revise_reach,
                 max_iterations=args.max_iterations, max_replans=args.max_replans, step_height=args.step_height,
+                step_flat=args.step_flat, step_returns=args.step_returns,
                 frontier_probe=args.frontier_probe)
     jobs = ((task, loop) for task in _tasks(args))
     pool = None
@@ -298,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# closed loop, model {args.weights or args.model} (threshold {threshold}), "
           f"robot radius {R} m, re-sense every 2 m, sensor range 30 m, revise cell {args.revise_cell} m "
           f"(floor {args.revise_floor} m, reach {args.revise_reach} m), "
-          f"step height {args.step_height} m, frontier probe {args.frontier_probe} m, "
+          f"step height {args.step_height} m (flat top {args.step_flat} m, {args.step_returns} returns), frontier probe {args.frontier_probe} m, "
           f"at most {args.max_replans} re-plans, {workers} worker(s)")
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")

@@ -301,6 +301,26 @@ def test_grass_tips_are_no_step_and_the_floor_is_the_lowest_return_over_every_sc
     assert off.step_points().shape[0] == 0  # step_height 0: off
 
 
+def test_with_step_flat_only_a_solid_top_makes_a_step() -> None:
+    """A terrace's top is solid; grass tips standing 0.25-0.45 m over bare ground and a lone high return are not."""
+    def steps(pts: np.ndarray, **kw: float) -> np.ndarray:
+        world = TraversabilityMap(threshold=0.5, step_height=0.22, **kw)
+        world.add_scan(pts, np.ones(pts.shape[0]), (0.0, 0.0))
+        return world.step_points()
+
+    gate = {"step_flat": 0.04, "step_returns": 3}
+    terrace = _floor(0.35)
+    assert steps(terrace, **gate).shape[0] == steps(terrace).shape[0] > 0
+    grass = _floor(0.0)
+    tall = grass[:, 0] >= 2.0
+    grass[tall, 2] = np.random.default_rng(1).uniform(0.25, 0.45, int(tall.sum()))  # no ray reaches the ground there
+    assert steps(grass).shape[0] > 0  # the lowest tips stand more than 0.22 m over the bare ground beside them
+    assert steps(grass, **gate).shape[0] == 0
+    lone = np.vstack([_floor(0.0)[_floor(0.0)[:, 0] < 2.0], [[2.1, 0.0, 0.4]]])
+    assert steps(lone).shape[0] > 0
+    assert steps(lone, **gate).shape[0] == 0
+
+
 def _near_map(**kw: float) -> TraversabilityMap:
     """One obstacle point at (5.5, 0.1), sensed from the origin: 5.5 m, inside 4 m / 0.7."""
     world = TraversabilityMap(threshold=0.5, revise_cell=0.2, **kw)

@@ -111,6 +111,8 @@ class LoopParams:
     (`TraversabilityMap.step_points`). 0, the default, switches it off: at 0.28 m it avoided 4 of
     the bench's 8 collisions on steep-slope rims, but grass tips beside bare ground made false steps
     that closed passages (24 goals instead of 28 on the first 59 tasks, with the frontier on).
+    ``step_flat``, ``step_returns``: only a jump whose higher cell holds that many returns within
+    that height of one another counts (`TraversabilityMap.step_flat`); 0 switches the condition off.
     ``max_replans``: the loop gives up after this many re-plans (a partial path toward unseen
     space is re-planned at every look, every ``resense_every`` metres). 80 since session 21: with
     40, the bench's task 27 (reachable) swung between two ways round until the cap and was reached
@@ -143,6 +145,8 @@ class LoopParams:
     tight_lookaheads: tuple[float, ...] = (0.5, 0.25)
     frontier_probe: float = 0.0
     step_height: float = 0.0
+    step_flat: float = 0.0
+    step_returns: int = 1
     controller: ControllerParams = field(default_factory=ControllerParams)
 
 
@@ -499,7 +503,7 @@ def run_task(scene: Any, start: tuple[float, float, float], goal: tuple[float, f
     to_binary = labels_to_binary or load_label_map("synthetic").binarize
     world = TraversabilityMap(threshold=p.threshold, height_band=p.height_band, hazard_cell=p.hazard_cells,
                               revise_cell=p.revise_cell, revise_floor=p.revise_floor, revise_reach=p.revise_reach,
-                              step_height=p.step_height)
+                              step_height=p.step_height, step_flat=p.step_flat, step_returns=p.step_returns)
     truth_xy: list[np.ndarray] = [np.zeros((0, 2))]
     truth_cls: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     goal_xy = np.asarray(goal, dtype=np.float64)

@@ -79,6 +79,12 @@ class TraversabilityMap:
             more than this (metres) above or below that of a neighbouring cell is an obstacle
             (`step_points`); 0 (the default): off.
         step_cell: the grid cell (metres) of the floor `step_points` compares.
+        step_flat, step_returns: a jump counts only where its higher cell holds at least
+            ``step_returns`` traversable returns (over every scan) within ``step_flat`` metres of
+            height of one another: a solid top, as a terrace's or a kerb's is. Grass tips beside bare
+            ground make the same jump in the lowest returns, but a grass cell's returns spread over
+            the blades' height, and a cell with one return is no evidence of a top at all. 0 (the
+            default): no such condition.
     """
 
     threshold: float = 0.5
@@ -92,6 +98,8 @@ class TraversabilityMap:
     inferred_reach: float = 0.075
     step_height: float = 0.0
     step_cell: float = 0.2
+    step_flat: float = 0.0
+    step_returns: int = 1
     obstacles_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obstacle_range: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """The range (metres, in xy) each obstacle point was sensed at; 0 for points added by hand."""
@@ -104,6 +112,8 @@ class TraversabilityMap:
     _planning: np.ndarray | None = field(default=None, repr=False)
     _floor_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
     _floor_z: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    _floor_top: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    _floor_count: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
     def add_scan(self, points_world: np.ndarray, probabilities: np.ndarray, sensor_xy: tuple[float, float],
                  inferred: np.ndarray | None = None) -> None:
@@ -191,20 +201,27 @@ class TraversabilityMap:
 
         The lowest, not the median: on grass the returns come off blade tips 0.15-0.4 m up, and the
         lowest of several is the one nearest the ground. Only returns count (not `add_blind_zone`'s
-        fill, which is flat and would make a step at the zone's edge on a slope).
+        fill, which is flat and would make a step at the zone's edge on a slope). The highest z and
+        the number of returns per cell are kept too (``step_flat``).
         """
         if xyz.shape[0] == 0:
             return
-        self._floor_keys, self._floor_z = _min_per_key(
-            np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)]),
-            np.concatenate([self._floor_z, xyz[:, 2]]))
+        keys = np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)])
+        order = np.argsort(keys, kind="stable")
+        unique, first = np.unique(keys[order], return_index=True)
+        self._floor_z = np.minimum.reduceat(np.concatenate([self._floor_z, xyz[:, 2]])[order], first)
+        self._floor_top = np.maximum.reduceat(np.concatenate([self._floor_top, xyz[:, 2]])[order], first)
+        counts = np.concatenate([self._floor_count, np.ones(xyz.shape[0], dtype=np.int64)])[order]
+        self._floor_count = np.add.reduceat(counts, first)
+        self._floor_keys = unique
 
     def step_points(self) -> np.ndarray:
         """Centres of the floor cells (`_add_floor`) more than ``step_height`` above or below a neighbour's.
 
         A terrace edge, the side of a raised bank, a kerb too high to climb: the network may call both
         the top and the foot traversable (each is flat), and the support rule joins them. Both cells of
-        such a pair are returned, so the robot keeps its margin from either side. Empty when off.
+        such a pair are returned, so the robot keeps its margin from either side. With ``step_flat``,
+        only pairs whose higher cell is a solid top count. Empty when off.
         """
         if not self.step_height > 0 or self._floor_keys.size == 0:
             return np.zeros((0, 2))
@@ -215,10 +232,15 @@ class TraversabilityMap:
         grid = np.full((int(i.max()) - i0 + 2, int(j.max()) - j0 + 2), np.nan)
         ii, jj = i - i0, j - j0
         grid[ii, jj] = self._floor_z
-        jump = np.zeros(ii.size)
+        solid = np.ones(ii.size, dtype=bool)
+        if self.step_flat > 0:
+            solid = (self._floor_top - self._floor_z <= self.step_flat) & (self._floor_count >= self.step_returns)
+        top = np.zeros(grid.shape, dtype=bool)
+        top[ii, jj] = solid
+        step = np.zeros(ii.size, dtype=bool)
         for di, dj in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
-            jump = np.fmax(jump, np.abs(grid[ii + di, jj + dj] - self._floor_z))  # NaN: no neighbour there
-        step = jump > self.step_height
+            rise = grid[ii + di, jj + dj] - self._floor_z  # NaN (no neighbour there) compares false
+            step |= ((rise > self.step_height) & top[ii + di, jj + dj]) | ((-rise > self.step_height) & solid)
         return np.column_stack([(i[step] + 0.5) * self.step_cell, (j[step] + 0.5) * self.step_cell])
 
     def add_blind_zone(self, xy: tuple[float, float], *, spacing: float = 0.25, max_radius: float = 6.0) -> float:
