@@ -316,7 +316,8 @@ def test_with_step_flat_only_a_solid_top_makes_a_step() -> None:
     grass[tall, 2] = np.random.default_rng(1).uniform(0.25, 0.45, int(tall.sum()))  # no ray reaches the ground there
     assert steps(grass).shape[0] > 0  # the lowest tips stand more than 0.22 m over the bare ground beside them
     assert steps(grass, **gate).shape[0] == 0
-    lone = np.vstack([_floor(0.0)[_floor(0.0)[:, 0] < 2.0], [[2.1, 0.0, 0.4]]])
+    bare = _floor(0.0)
+    lone = np.vstack([bare[bare[:, 0] < 2.0], [[2.1, 0.0, 0.4]]])  # one return 0.4 m up past the bare ground
     assert steps(lone).shape[0] > 0
     assert steps(lone, **gate).shape[0] == 0
 
