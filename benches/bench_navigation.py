@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import statistics
 import time
 import traceback
@@ -244,6 +245,11 @@ def _run_one(job: tuple[Task, dict[str, Any]]) -> tuple[tuple, str]:
     return row, line
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM as SystemExit: `main` then terminates its worker pool instead of leaving the workers running."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", type=int, default=100)
@@ -293,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     if workers > 1:
         import multiprocessing
 
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that `kill` runs the clean-up below
+
         pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init)
         results: Iterator[tuple[tuple, str]] = pool.imap(_run_one, jobs)
     else:
@@ -309,9 +317,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'task':>4} {'scene':>5} {'reach':>5} {'ok':>3} {'coll':>4} {'replans':>7} {'driven':>7} {'grid':>6} "
           f"{'ratio':>6} {'clear':>6} {'s':>6}  reason (class hit)")
     rows = []
-    for row, line in results:
-        rows.append(row)
-        print(line, flush=True)
+    try:
+        for row, line in results:
+            rows.append(row)
+            print(line, flush=True)
+    except BaseException:
+        if pool is not None:
+            pool.terminate()  # a spawned worker is no child of the shell: stopping the bench must stop it too
+        raise
     if pool is not None:
         pool.close()
         pool.join()

@@ -1,8 +1,13 @@
-"""The closed-loop benchmark's ground-truth classifier (``benches/bench_navigation.py --model truth``)."""
+"""The closed-loop benchmark (``benches/bench_navigation.py``): its ground-truth classifier, its error rows, its stop."""
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from types import ModuleType
 
@@ -58,3 +63,64 @@ def test_a_task_that_raises_is_reported_and_counted_not_fatal(monkeypatch: pytes
     assert row[:3] == (True, False, False) and row[-1] is True
     assert "ERROR ValueError: goal is outside the bounds" in line
     assert "Traceback" in capsys.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    """PIDs whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads processes from /proc")
+def test_terminating_the_bench_stops_its_workers() -> None:
+    """`kill` on a multi-worker run stops the workers at once; they used to run their task to its end.
+
+    A worker whose parent died exits only when it next reads the task queue (its end of the pipe is
+    closed), which a worker in the middle of a task does after it, up to minutes later.
+    """
+    proc = subprocess.Popen([sys.executable, str(BENCH), "--workers", "2", "--tasks", "40", "--model", "truth"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        workers: list[int] = []
+        while time.monotonic() < deadline and proc.poll() is None:
+            workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
+            if len(workers) == 2:
+                break
+            time.sleep(0.2)
+        assert len(workers) == 2, "the bench never started its two workers"
+        time.sleep(8.0)  # past the workers' start-up, into their first tasks (each takes 10 s or more)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) != 0
+        deadline = time.monotonic() + 5  # a worker left running finishes its task first: 10 s or more
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
