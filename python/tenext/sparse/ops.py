@@ -336,7 +336,14 @@ def conv_plan(in_idx: np.ndarray, out_idx: np.ndarray, offset_ptr: np.ndarray, n
 
 
 def _f32_numpy(t: torch.Tensor) -> np.ndarray:
-    return t.detach().contiguous().numpy()
+    """``t`` as a C-contiguous numpy array: a view when it is contiguous, else numpy's copy.
+
+    Not ``t.contiguous()``: torch copies with its OpenMP workers, and after a pause of a few
+    milliseconds (they sleep once their spin ends) waking them costs 4-8 ms on this 2-vCPU host for
+    a 2 MB gradient, against 0.3 ms for numpy's single-threaded copy. Autograd hands the fused
+    kernels such gradients often (``y.sum().backward()`` gives an expanded one).
+    """
+    return np.ascontiguousarray(t.detach().numpy())
 
 
 def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor, *,
