@@ -222,3 +222,22 @@ def test_nn_conv3d_uses_fused_path_and_matches_torch() -> None:
     set_conv_backend("torch")
     b = layer(x).feats
     torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_fused_ops_read_non_contiguous_tensors_as_their_values() -> None:
+    """Expanded, transposed and sliced views reach the kernels as the values they show, not their storage."""
+    name, m, n_in = MAPS[0]
+    assert name == "subm3"  # 27 offsets, as many rows out as in
+    plan = m.plan(n_in)
+    torch.manual_seed(3)
+    feats = torch.randn(2 * n_in, 8)[::2]  # every other row of a larger tensor
+    weight = torch.randn(27, 8, 8).transpose(1, 2)
+    grad = torch.ones(()).expand(n_in, 8)  # what y.sum().backward() hands the backward
+    assert not (feats.is_contiguous() or weight.is_contiguous() or grad.is_contiguous())
+    dense = (feats.contiguous(), weight.contiguous(), grad.contiguous())
+    torch.testing.assert_close(sparse_ops.fused_conv_forward(plan, feats, weight),
+                               sparse_ops.fused_conv_forward(plan, dense[0], dense[1]), rtol=0, atol=0)
+    torch.testing.assert_close(sparse_ops.fused_conv_backward_features(plan, grad, weight),
+                               sparse_ops.fused_conv_backward_features(plan, dense[2], dense[1]), rtol=0, atol=0)
+    torch.testing.assert_close(sparse_ops.fused_conv_backward_weight(plan, feats, grad),
+                               sparse_ops.fused_conv_backward_weight(plan, dense[0], dense[2]), rtol=0, atol=0)
