@@ -81,11 +81,13 @@ def _children(pid: int) -> list[int]:
 
 
 def _alive(pid: int) -> bool:
+    """Whether ``pid`` is still a running bench worker (not a zombie, nor a new process that reused the PID)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+            running = f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+    return running and "spawn_main" in _cmdline(pid)
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads processes from /proc")

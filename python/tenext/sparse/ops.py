@@ -338,9 +338,9 @@ def conv_plan(in_idx: np.ndarray, out_idx: np.ndarray, offset_ptr: np.ndarray, n
 def _f32_numpy(t: torch.Tensor) -> np.ndarray:
     """``t`` as a C-contiguous numpy array: a view when it is contiguous, else numpy's copy.
 
-    Not ``t.contiguous()``: torch copies with its OpenMP workers, and after a pause of a few
-    milliseconds (they sleep once their spin ends) waking them costs 4-8 ms on this 2-vCPU host for
-    a 2 MB gradient, against 0.3 ms for numpy's single-threaded copy. Autograd hands the fused
+    Not ``t.contiguous()``: torch copies with its OpenMP workers, asleep after a pause, and on a
+    2-vCPU host waking them cost 4.7-7.8 ms for a 2 MB gradient after 20 ms of idle, against 0.3 ms
+    for numpy's single-threaded copy. Autograd hands the fused
     kernels such gradients often (``y.sum().backward()`` gives an expanded one).
     """
     return np.ascontiguousarray(t.detach().numpy())
