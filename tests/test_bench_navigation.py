@@ -80,6 +80,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    """The command line of ``pid``, arguments joined by spaces ("" once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def _alive(pid: int) -> bool:
     """Whether ``pid`` is still a running bench worker (not a zombie, nor a new process that reused the PID)."""
     try:
@@ -118,11 +127,3 @@ def test_terminating_the_bench_stops_its_workers() -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""

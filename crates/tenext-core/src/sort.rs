@@ -401,7 +401,7 @@ pub(crate) fn argsort(keys: &[u64]) -> Sorted {
 /// every row into a key and taking the keys' range first (two passes of a small map's sort).
 pub(crate) fn argsort_coords(coords: &[[i32; 4]], range: &FieldRange) -> Sorted {
     let layout = DenseLayout::new(range);
-    let words = (coords.len() >= MIN_RADIX).then(|| words_of(coords.len(), layout, |i| layout.dense_of_coords(coords[i]))).flatten();
+    let words = if coords.len() >= MIN_RADIX { words_of(coords.len(), layout, |i| layout.dense_of_coords(coords[i])) } else { None };
     match words {
         Some(words) => sorted_of_words(words),
         None => argsort(&crate::key::pack_all(coords)),

@@ -207,8 +207,7 @@ class TraversabilityMap:
         if xyz.shape[0] == 0:
             return
         keys = np.concatenate([self._floor_keys, self._cells(xyz[:, :2], self.step_cell)])
-        order = np.argsort(keys, kind="stable")
-        unique, first = np.unique(keys[order], return_index=True)
+        unique, order, first = _group_by_key(keys)
         self._floor_z = np.minimum.reduceat(np.concatenate([self._floor_z, xyz[:, 2]])[order], first)
         self._floor_top = np.maximum.reduceat(np.concatenate([self._floor_top, xyz[:, 2]])[order], first)
         counts = np.concatenate([self._floor_count, np.ones(xyz.shape[0], dtype=np.int64)])[order]
@@ -325,8 +324,17 @@ class TraversabilityMap:
         return bool(np.all(free) and np.all(supported))
 
 
-def _min_per_key(keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct ``keys`` (ascending) and the smallest of the ``values`` that share each."""
+def _group_by_key(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distinct ``keys`` ascending, the order that sorts ``keys``, where each group starts in that order).
+
+    ``np.<ufunc>.reduceat(values[order], first)`` then reduces the values of each key.
+    """
     order = np.argsort(keys, kind="stable")
     unique, first = np.unique(keys[order], return_index=True)
+    return unique, order, first
+
+
+def _min_per_key(keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ``keys`` (ascending) and the smallest of the ``values`` that share each."""
+    unique, order, first = _group_by_key(keys)
     return unique, np.minimum.reduceat(values[order], first)

@@ -241,7 +241,7 @@ class _FusedConv(torch.autograd.Function):
     def backward(ctx, grad_out: torch.Tensor):  # noqa: ANN001, ANN205
         feats, weight = ctx.saved_tensors
         plan = ctx.plan
-        grad_out = grad_out.to(torch.float32)
+        grad_out = _ops.contiguous_f32(grad_out.to(torch.float32))  # once for both kernels
         grad_feats = grad_weight = None
         if ctx.needs_input_grad[0]:
             grad_feats = _ops.fused_conv_backward_features(plan, grad_out, weight)

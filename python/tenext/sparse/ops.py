@@ -346,6 +346,11 @@ def _f32_numpy(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().numpy())
 
 
+def contiguous_f32(t: torch.Tensor) -> torch.Tensor:
+    """``t`` (float32) as a C-contiguous tensor, copied as `_f32_numpy` copies (by numpy) only when it is not."""
+    return t if t.is_contiguous() else torch.from_numpy(_f32_numpy(t))
+
+
 def fused_conv_forward(plan: _core.ConvPlan, feats: torch.Tensor, weight: torch.Tensor, *,
                        norm: tuple[torch.Tensor, torch.Tensor, float] | None = None, act: str = "identity") -> torch.Tensor:
     """``out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k]`` in the Rust core (float32).

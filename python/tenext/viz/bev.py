@@ -31,6 +31,16 @@ MARGIN = {"left": 58, "right": 18, "top": 22, "bottom": 46}
 TITLE_LINE = 19
 
 
+def _pixel_col(x: np.ndarray, extent: float, cell: float) -> np.ndarray:
+    """The raster column of each x (metres) in a view of ``[-extent, extent]^2`` with ``cell``-metre pixels."""
+    return np.floor((np.asarray(x) + extent) / cell).astype(np.int64)
+
+
+def _pixel_row(y: np.ndarray, extent: float, cell: float) -> np.ndarray:
+    """The raster row of each y (metres): rows run +y up, so row 0 is the view's top edge."""
+    return np.floor((extent - np.asarray(y)) / cell).astype(np.int64)
+
+
 def _top_classes(xyz: np.ndarray, classes: np.ndarray, extent: float, cell: float) -> np.ndarray:
     """Per cell of ``[-extent, extent]^2``, the class of its highest point, as (n, n) int64.
 
@@ -46,8 +56,7 @@ def _top_classes(xyz: np.ndarray, classes: np.ndarray, extent: float, cell: floa
         raise ValueError(f"classes must lie in 0..{len(CLASS_COLORS) - 1} (tenext.viz.point_classes), "
                          f"got {int(classes.min())}..{int(classes.max())}")
     n = int(np.ceil(2 * extent / cell))
-    col = np.floor((xyz[:, 0] + extent) / cell).astype(np.int64)
-    row = np.floor((extent - xyz[:, 1]) / cell).astype(np.int64)
+    col, row = _pixel_col(xyz[:, 0], extent, cell), _pixel_row(xyz[:, 1], extent, cell)
     inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
     z = xyz[inside, 2]
     height = np.clip((z - (z.min() if z.size else 0.0)) * 1000.0, 0, 2.0**40).astype(np.int64) + 1
@@ -118,8 +127,8 @@ def bev_picture(points: np.ndarray, classes: np.ndarray, title: str, *, with_tru
 
     step = _grid_step(extent)
     marks = np.arange(np.ceil(-extent / step), np.floor(extent / step) + 1) * step
-    col_at = np.clip(np.floor((marks + extent) / cell).astype(np.int64), 0, n - 1)  # the pixel column of x = m
-    row_at = np.clip(np.floor((extent - marks) / cell).astype(np.int64), 0, n - 1)  # the pixel row of y = m
+    col_at = np.clip(_pixel_col(marks, extent, cell), 0, n - 1)  # the pixel column of x = m
+    row_at = np.clip(_pixel_row(marks, extent, cell), 0, n - 1)  # the pixel row of y = m
     lines = np.zeros((n, n), dtype=bool)
     lines[:, col_at] = True
     lines[row_at, :] = True
