@@ -360,13 +360,18 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                 y_peer = torch_peer_conv(x, w, per_offset, n)
                 err = float((y_ours - y_peer).abs().max() / y_peer.abs().max().clamp_min(1e-30))
 
+                # Every engine's backward starts from this one upstream gradient. A `.sum().backward()`
+                # would time a torch reduction too, and at 2 threads its OpenMP workers then spin for
+                # milliseconds on the core our next kernel needs (spconv's, at 1 thread, never wake).
+                upstream = torch.ones(n, ch)
+
                 def fb_ours() -> None:
                     xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
-                    sparse_conv(xr, wr, m).sum().backward()
+                    sparse_conv(xr, wr, m).backward(upstream)
 
                 def fb_peer() -> None:
                     xr, wr = x.detach().requires_grad_(), w.detach().requires_grad_()
-                    torch_peer_conv(xr, wr, per_offset, n).sum().backward()
+                    torch_peer_conv(xr, wr, per_offset, n).backward(upstream)
 
                 cands = {"fwd ours": Timed(lambda: sparse_conv(x, w, m), r),
                          "fwd peer": Timed(lambda: torch_peer_conv(x, w, per_offset, n), r),
@@ -384,7 +389,7 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                              fmt_ratio(times.ratio(best_f, "fwd ours")), f"{flops / t_ours / 1e6:6.1f}", fmt_ms(tb_ours), fmt_ms(tb_peer),
                              fmt_ms(tb_sp), fmt_ratio(times.ratio(best_fb, "fb ours")), f"{err:.1e}"])
     table(f"submanifold Conv3d with a cached map (ms, median; torch peer at {THREADS} threads, spconv at 1 thread; "
-          "'vs best' = fastest correct peer / tenext)",
+          "'vs best' = fastest correct peer / tenext; f+b = forward, then backward from one fixed upstream gradient)",
           ["input m", "k", "C", "pairs", "fwd tenext", "fwd torch", "fwd spconv", "fwd vs best", "GFLOP/s", "f+b tenext",
            "f+b torch", "f+b spconv", "f+b vs best", "rel err"], rows)
 
@@ -403,9 +408,11 @@ def spconv_conv_candidates(sp, coords: np.ndarray, ch: int, k: int, reps: int) -
         pairs = conv(sp.SparseConvTensor(feats, idx, shape, 1)).indice_dict
         x = sp.SparseConvTensor(feats, idx, shape, 1, indice_dict=pairs)
 
+        upstream = torch.ones(coords.shape[0], ch)  # as `bench_conv`'s engines: one fixed upstream gradient
+
         def fb() -> None:
             xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=pairs)
-            conv(xr).features.sum().backward()
+            conv(xr).features.backward(upstream)
 
         fb()
         return {"fwd spconv": Timed(lambda: conv(x), reps, torch_threads=1), "fb spconv": Timed(fb, reps, torch_threads=1)}
