@@ -7,8 +7,8 @@ SparseInverseConv3d back onto the encoder's sites, LayerNorm / Linear on the fea
 thread because spconv's multi-threaded CPU path gives wrong results (BASELINES.md): once building
 its index pairs every run, once with the pairs cached, the latter in rounds alternating with our
 cached forward, each engine warm (the ratio is the median of the per-round ratios). Also prints
-the network's arithmetic (GFLOP per forward, counted from the actual maps) and what tenext
-reaches in GFLOP/s.
+the network's arithmetic (GFLOP per forward, counted from the actual maps), what tenext
+reaches in GFLOP/s, and this host's dense GEMM rate (torch, 2048^3) as the yardstick for it.
 
     python benches/bench_predict.py [--scan FILE.bin] [--runs 20] [--threads 2]
 """
@@ -140,6 +140,19 @@ def spconv_tenext(sp, model: nn.Module) -> nn.Module:  # noqa: ANN001
     return Net().eval()
 
 
+GEMM_N = 2048
+
+
+def host_gemm_gflops(threads: int, runs: int = 7) -> float:
+    """The machine's dense float32 GEMM rate (torch, ``GEMM_N``^3, median of ``runs``): the yardstick
+    for the forward's GFLOP/s, since the targets' milliseconds assume a machine of a given speed
+    (BASELINES.md's reached 240-329 GFLOP/s at 1024^3 on 2 threads)."""
+    torch.set_num_threads(threads)
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(GEMM_N, GEMM_N, generator=g), torch.randn(GEMM_N, GEMM_N, generator=g)
+    return 2.0 * GEMM_N**3 / _median_ms(lambda: a @ b, runs, warmup=2) / 1e6
+
+
 def _median_ms(fn, runs: int, warmup: int = 3) -> float:  # noqa: ANN001
     for _ in range(warmup):
         fn()
@@ -207,11 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     gflop, gflop7 = count_flops(model, x)
     with torch.inference_mode():
         cached = _median_ms(lambda: model(x), args.runs)
+    gemm = host_gemm_gflops(args.threads)
     fwd_fresh = med["maps"] + med["forward"]
     print(f"voxels {res.n_voxels:,}; {gflop:.2f} GFLOP per forward ({gflop7:.2f} in the 7^3 convs)")
     print(f"predict() median {statistics.median(totals):.1f} ms = " + " + ".join(f"{k} {v:.1f}" for k, v in med.items()))
     print(f"forward incl. maps {fwd_fresh:.1f} ms; forward with cached maps {cached:.1f} ms "
           f"({gflop / cached * 1e3:.0f} GFLOP/s); targets: predict <= 100 ms, forward <= 60 ms")
+    print(f"this host's dense float32 GEMM (torch, {GEMM_N}^3, {args.threads} threads): {gemm:.0f} GFLOP/s; the cached forward "
+          f"runs at {gflop / cached * 1e3 / gemm:.0%} of it, and a 60 ms forward would need {gflop / 60 * 1e3:.0f} GFLOP/s "
+          f"({gflop / 60 * 1e3 / gemm:.0%})")
 
     sp = None if args.no_spconv else try_spconv()
     if sp is not None:
