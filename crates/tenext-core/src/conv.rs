@@ -44,6 +44,30 @@ struct Blocked {
     /// No destination row has more than one pair (a transposed stride-2 map: each fine voxel has
     /// one parent), so the kernels write rows instead of adding onto the zeroed output.
     dst_once: bool,
+    /// The sources of consecutive pairs lie far apart ([`sources_scattered`]: a map of shuffled
+    /// rows kept in caller order), so the kernels prefetch each next tile's rows.
+    scattered: bool,
+}
+
+/// Median distance, in rows, between the sources of consecutive pairs above which a plan's
+/// sources count as scattered. In a map of sorted rows a voxel's neighbours sit a few rows from
+/// the previous voxel's (the real scan at 0.2 m: a median of 1-3 rows at 3^3 and 7^3), in a map
+/// of shuffled rows a third of the set away; prefetching pays only in the second case (see
+/// `simd::fma_rows`).
+const SCATTERED_GAP_ROWS: u32 = 64;
+/// Consecutive-pair gaps sampled, evenly over the pairs, to decide [`sources_scattered`].
+const SCATTER_SAMPLES: usize = 1024;
+
+/// Whether the median gap between the sources of sampled consecutive pairs exceeds
+/// [`SCATTERED_GAP_ROWS`]. A sampled pair may straddle two offsets; those few gaps do not move the median.
+fn sources_scattered(src: &[u32]) -> bool {
+    if src.len() < 2 {
+        return false;
+    }
+    let step = (src.len() / SCATTER_SAMPLES).max(1);
+    let mut gaps: Vec<u32> = (0..src.len() - 1).step_by(step).map(|j| src[j].abs_diff(src[j + 1])).collect();
+    let mid = gaps.len() / 2;
+    *gaps.select_nth_unstable(mid).1 > SCATTERED_GAP_ROWS
 }
 
 /// A per-row Linear (then optionally LayerNorm + activation) applied to each block of a
@@ -265,7 +289,8 @@ impl Blocked {
             let mut seen = vec![false; n_dst];
             dst.iter().all(|&d| !std::mem::replace(&mut seen[d as usize], true))
         };
-        Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst, dst_once })
+        let scattered = sources_scattered(&src);
+        Ok(Blocked { rows_per_block, n_dst, block_ptr: count, seg_k, seg_lo, seg_hi, src, dst, dst_once, scattered })
     }
 
     /// `out[d] += sum over pairs (s, d, k) of a[s] @ w[k]`, `w` `(K, ca, cb)`, out `(n_dst, cb)`;
@@ -317,7 +342,8 @@ impl Blocked {
         for s in self.block_ptr[b]..self.block_ptr[b + 1] {
             let k = self.seg_k[s] as usize;
             let (lo, hi) = (self.seg_lo[s], self.seg_hi[s]);
-            simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block);
+            simd::fma_rows(isa, !self.dst_once, a, ca, &w[k * kw..(k + 1) * kw], cb, &self.src[lo..hi], &self.dst[lo..hi], base, block,
+                           self.scattered);
         }
     }
 }
@@ -512,8 +538,19 @@ impl ConvPlan {
             }
             block_ptr[b + 1] = seg_k.len();
         }
-        // a subset of the pairs repeats no destination its superset did not
-        let fwd = Blocked { rows_per_block: p.rows_per_block, n_dst: p.n_dst, block_ptr, seg_k, seg_lo, seg_hi, src, dst, dst_once: p.dst_once };
+        // a subset of the pairs repeats no destination its superset did not, and its sources are as scattered
+        let fwd = Blocked {
+            rows_per_block: p.rows_per_block,
+            n_dst: p.n_dst,
+            block_ptr,
+            seg_k,
+            seg_lo,
+            seg_hi,
+            src,
+            dst,
+            dst_once: p.dst_once,
+            scattered: p.scattered,
+        };
         Ok(ConvPlan {
             n_in: self.n_in,
             n_out: self.n_out,
@@ -683,6 +720,7 @@ impl ConvPlan {
         let (feats, grad_out) = (gathered(feats, c_in, self.in_perm.as_ref()), gathered(grad_out, c_out, self.out_perm.as_ref()));
         let (feats, grad_out) = (&feats[..], &grad_out[..]);
         let (src, dst) = (&self.fwd.src, &self.fwd.dst);
+        let pf = self.fwd.scattered;
         let partials = parallel::map_tasks(tasks.len(), |t| {
             let (_, lo, hi) = tasks[t];
             let mut acc = vec![0f32; kw];
@@ -690,6 +728,10 @@ impl ConvPlan {
             let mut p = lo;
             while p < hi {
                 let q = (p + WGRAD_SUB).min(hi);
+                if pf {
+                    // scattered feature rows: fetch the next sub-chunk's while this one is summed
+                    simd::prefetch_rows(feats, c_in, &src[q..(q + WGRAD_SUB).min(hi)]);
+                }
                 simd::outer_acc(isa, feats, c_in, grad_out, c_out, &src[p..q], &dst[p..q], &mut acc, &mut scratch);
                 p = q;
             }
@@ -856,6 +898,31 @@ mod tests {
             assert_eq!(sub.forward(&x, w2, ci, co).unwrap(), sub_caller.forward(&x, w2, ci, co).unwrap(), "case {t}: sub-kernel");
             assert_eq!(sub.pairs(), sub_caller.pairs(), "case {t}: sub-kernel pairs");
         }
+    }
+
+    #[test]
+    fn only_plans_of_shuffled_rows_in_caller_order_prefetch() {
+        use crate::{kernel_map_with_params, KernelMapParams};
+        let (shuffled, _) = shuffled_sets(12);
+        let mut sorted = shuffled.clone();
+        sorted.sort_unstable();
+        let n = shuffled.len();
+        let scattered = |plan: &ConvPlan| {
+            // the feature gradient's layout is built by the first backward call
+            plan.backward_features(&vec![0.0; n], &vec![0.0; plan.n_offsets()], 1, 1).unwrap();
+            let bwd = plan.bwd.get().unwrap().as_ref().unwrap();
+            (plan.fwd.scattered, bwd.scattered)
+        };
+        for k in [3u32, 7] {
+            let p = KernelMapParams::new(k);
+            let caller = ConvPlan::from_map(kernel_map_with_params(&shuffled, &shuffled, p).unwrap(), n, n).unwrap();
+            assert_eq!(scattered(&caller), (true, true), "k{k}: shuffled rows in caller order");
+            let of_sorted = ConvPlan::from_map(kernel_map_with_params(&sorted, &sorted, p).unwrap(), n, n).unwrap();
+            assert_eq!(scattered(&of_sorted), (false, false), "k{k}: sorted rows");
+            let ordered = ConvPlan::from_ordered_map(crate::kernel_map::kernel_map_sorted_from(&shuffled, &shuffled, p, 0).unwrap(), n, n).unwrap();
+            assert_eq!(scattered(&ordered), (false, false), "k{k}: shuffled rows in sorted order");
+        }
+        assert!(!sources_scattered(&[]) && !sources_scattered(&[5]));
     }
 
     #[test]

@@ -171,7 +171,7 @@ pub(crate) fn linear_block(isa: Isa, parts: &[LinearPart<'_>], src: &[u32], c_ou
     // Without a bias the first part overwrites the rows and never reads the fresh buffer;
     // later parts add onto the partial sums (stored and reloaded exactly).
     for (j, p) in parts.iter().enumerate() {
-        simd::fma_rows(isa, bias.is_some() || j > 0, p.x, p.c_in, p.weight, c_out, src, &local, 0, mid);
+        simd::fma_rows(isa, bias.is_some() || j > 0, p.x, p.c_in, p.weight, c_out, src, &local, 0, mid, false);
     }
     if let Some(nm) = norm {
         simd::norm_act_rows(isa, nm.act, None, c_out, nm.gamma, nm.beta, nm.eps, residual, mid);
@@ -182,7 +182,7 @@ pub(crate) fn linear_block(isa: Isa, parts: &[LinearPart<'_>], src: &[u32], c_ou
         if let Some(hb) = h.bias {
             block.chunks_exact_mut(h.c).for_each(|row| row.copy_from_slice(hb));
         }
-        simd::fma_rows(isa, h.bias.is_some(), &mid_buf, c_out, h.weight, h.c, &local, &local, 0, block);
+        simd::fma_rows(isa, h.bias.is_some(), &mid_buf, c_out, h.weight, h.c, &local, &local, 0, block, false);
     }
 }
 

@@ -16,8 +16,10 @@
 /// `out[dst[j] - base] += x[src[j]] @ w` for every pair `j`, where rows of `x` have `cin` values,
 /// rows of `out` `cout` values, and `w` is `cin x cout` row-major. `dst` values are distinct.
 /// Without `ACC` the rows are overwritten (`=` instead of `+=`): the kernel never reads `out`.
+/// `prefetch`: see `simd::fma_rows` (it changes no result).
 #[inline(always)]
-pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32],
+                                                          prefetch: bool) {
     if cout == 1 {
         // one output column (a per-voxel logit): a dot product along the row, not a scalar
         // multiply-add chain per input channel
@@ -61,34 +63,36 @@ pub(super) fn fma_rows<const WIDE: bool, const ACC: bool>( x: &[f32], cin: usize
     let mut col0 = 0;
     while col0 < cout {
         let rem = cout - col0;
+        // the first strip fetches the rows; the later strips find them in cache
+        let pf = prefetch && col0 == 0;
         let step = if WIDE && rem >= 64 {
-            fma_tile::<64, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<64, 4, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             64
         } else if WIDE && rem >= 32 {
-            fma_tile::<32, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<32, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             32
         } else if !WIDE && rem >= 32 {
-            fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             16
         } else if rem >= 24 {
             if WIDE {
-                fma_tile::<24, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<24, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             } else {
-                fma_tile::<24, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<24, 3, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             }
             24
         } else if rem >= 16 {
             if WIDE {
-                fma_tile::<16, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<16, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             } else {
-                fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+                fma_tile::<16, 6, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             }
             16
         } else if rem >= 8 {
-            fma_tile::<8, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<8, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             8
         } else {
-            fma_tile::<1, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out);
+            fma_tile::<1, 8, ACC>(x, cin, w, cout, col0, src, dst, base, out, pf);
             1
         };
         col0 += step;
@@ -168,12 +172,24 @@ fn scale_rows<const T: usize, const ACC: bool>(x: &[f32], w: &[f32], cout: usize
     T
 }
 
+/// Pairs `R` at a time through [`fma_block`]; with `prefetch`, each tile first asks for the rows of
+/// the tile after it. Measured on shuffled rows (real scan at 0.2 m, 3^3 conv after 20 ms pauses,
+/// 2 threads, with and without alternating in one process): forward 0.95-0.97x the time at 16
+/// channels, 0.80-0.84x at 24 (whose 3-row tiles keep the fewest loads in flight), 0.89-0.94x at
+/// 32, 0.92x at 64; on a map of sorted rows, whose neighbours are already near in memory, a first
+/// version that always prefetched took 1.03-1.2x as long, so only scattered plans ask.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
+fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, col0: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32],
+                                                             prefetch: bool) {
     let n = src.len().min(dst.len());
     let mut j = 0;
     while j + R <= n {
+        if prefetch && j + 2 * R <= n {
+            for &s in &src[j + R..j + 2 * R] {
+                prefetch_row(x, s as usize * cin, cin);
+            }
+        }
         fma_block::<T, R, ACC>(x, cin, w, cout, col0, &src[j..j + R], &dst[j..j + R], base, out);
         j += R;
     }
@@ -192,6 +208,20 @@ fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usi
         fma_block::<T, 1, ACC>(x, cin, w, cout, col0, &src[j..j + 1], &dst[j..j + 1], base, out);
         j += 1;
     }
+}
+
+/// Asks the cache for the `len` values of `x` from `at` (one request per 64-byte line); a hint
+/// that changes no result, and nothing off x86-64 or outside `x`.
+#[inline(always)]
+pub(super) fn prefetch_row(x: &[f32], at: usize, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for v in x.get(at..at + len).unwrap_or(&[]).iter().step_by(16) {
+        // SAFETY: `_mm_prefetch` (SSE, part of every x86-64 CPU) only hints the cache: it never
+        // faults and reads nothing into the program, and `v` is a valid reference besides.
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((v as *const f32).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (x, at, len);
 }
 
 #[inline(always)]

@@ -83,16 +83,18 @@ pub fn simd_isa() -> &'static str {
 
 /// `out[dst[j] - base] += x[src[j]] @ w` for every pair `j` (`w` is `cin x cout` row-major, `dst`
 /// values distinct); with `accumulate` false, `=` instead of `+=` (the rows' old values are never
-/// read). Falls back to the scalar twin for an ISA the CPU lacks.
+/// read). `prefetch`: the `src` rows lie far apart (a map of shuffled rows), so the kernels ask
+/// for the next tile's rows before computing the current one; the result is the same either way.
+/// Falls back to the scalar twin for an ISA the CPU lacks.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn fma_rows(isa: Isa, accumulate: bool, x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize,
-                       out: &mut [f32]) {
+                       out: &mut [f32], prefetch: bool) {
     macro_rules! run {
         ($m:ident :: $f:ident, $($wide:literal)?) => {
             if accumulate {
-                $m::$f::<$($wide,)? true>(x, cin, w, cout, src, dst, base, out)
+                $m::$f::<$($wide,)? true>(x, cin, w, cout, src, dst, base, out, prefetch)
             } else {
-                $m::$f::<$($wide,)? false>(x, cin, w, cout, src, dst, base, out)
+                $m::$f::<$($wide,)? false>(x, cin, w, cout, src, dst, base, out, prefetch)
             }
         };
     }
@@ -149,6 +151,17 @@ pub(crate) fn outer_acc(isa: Isa, x: &[f32], cin: usize, g: &[f32], cout: usize,
     }
     let _ = isa;
     run!(kernels::outer_tiles, false)
+}
+
+/// Asks the cache for rows `rows` of `x` (`c` values each): a hint that changes no result (the
+/// weight gradient of a scattered plan, `ConvPlan::backward_weight`, fetches its next chunk's
+/// feature rows while it sums the current one: on shuffled rows, real scan at 0.2 m, 3^3, 2 threads,
+/// alternating in one process, 0.85-0.93x the time at 16 channels, 0.85-0.94x at 24, 0.88-0.89x at
+/// 32, 0.98-0.99x at 64).
+pub(crate) fn prefetch_rows(x: &[f32], c: usize, rows: &[u32]) {
+    for &r in rows {
+        kernels::prefetch_row(x, r as usize * c, c);
+    }
 }
 
 /// Row-wise LayerNorm, activation and residual add (see `kernels::norm_act_rows`): rows from `inp`,
@@ -448,7 +461,7 @@ mod tests {
             let base = 5;
             let init = rand_vec(&mut rng, 90 * cout);
             let mut expect = init.clone();
-            kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut expect);
+            kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut expect, false);
             // a naive loop with the same fused multiply-add order
             let mut naive = init.clone();
             for (&s, &d) in src.iter().zip(&dst) {
@@ -468,20 +481,20 @@ mod tests {
             } else {
                 assert_eq!(expect, naive, "scalar twin vs naive, cin {cin} cout {cout}");
             }
-            for isa in all_isas() {
+            for (isa, prefetch) in all_isas().into_iter().flat_map(|isa| [(isa, false), (isa, true)]) {
                 let mut got = init.clone();
-                fma_rows(isa, true, &x, cin, &w, cout, &src, &dst, base, &mut got);
-                assert_eq!(got, expect, "fma_rows {isa:?} cin {cin} cout {cout}");
+                fma_rows(isa, true, &x, cin, &w, cout, &src, &dst, base, &mut got, prefetch);
+                assert_eq!(got, expect, "fma_rows {isa:?} cin {cin} cout {cout} prefetch {prefetch}");
                 // overwriting: the destination rows equal accumulating onto zeros, the others keep their values
                 let mut zeroed = init.clone();
                 for &d in &dst {
                     zeroed[(d as usize - base) * cout..(d as usize - base + 1) * cout].fill(0.0);
                 }
                 let mut onto_zero = zeroed.clone();
-                kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut onto_zero);
+                kernels::fma_rows::<false, true>(&x, cin, &w, cout, &src, &dst, base, &mut onto_zero, false);
                 let mut over = init.clone();
-                fma_rows(isa, false, &x, cin, &w, cout, &src, &dst, base, &mut over);
-                assert_eq!(over, onto_zero, "fma_rows overwrite {isa:?} cin {cin} cout {cout}");
+                fma_rows(isa, false, &x, cin, &w, cout, &src, &dst, base, &mut over, prefetch);
+                assert_eq!(over, onto_zero, "fma_rows overwrite {isa:?} cin {cin} cout {cout} prefetch {prefetch}");
             }
 
             let n_out = 90;

@@ -14,16 +14,18 @@ use super::kernels;
 /// The CPU must support AVX-512F.
 #[target_feature(enable = "avx512f,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn fma_rows_avx512<const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
-    kernels::fma_rows::<true, ACC>(x, cin, w, cout, src, dst, base, out)
+pub(super) unsafe fn fma_rows_avx512<const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32],
+                                                prefetch: bool) {
+    kernels::fma_rows::<true, ACC>(x, cin, w, cout, src, dst, base, out, prefetch)
 }
 
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn fma_rows_avx2<const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32]) {
-    kernels::fma_rows::<false, ACC>(x, cin, w, cout, src, dst, base, out)
+pub(super) unsafe fn fma_rows_avx2<const ACC: bool>(x: &[f32], cin: usize, w: &[f32], cout: usize, src: &[u32], dst: &[u32], base: usize, out: &mut [f32],
+                                                prefetch: bool) {
+    kernels::fma_rows::<false, ACC>(x, cin, w, cout, src, dst, base, out, prefetch)
 }
 
 /// # Safety
