@@ -50,10 +50,10 @@ struct Blocked {
 }
 
 /// Median distance, in rows, between the sources of consecutive pairs above which a plan's
-/// sources count as scattered. In a map of sorted rows a voxel's neighbours sit a few rows from
-/// the previous voxel's (the real scan at 0.2 m: a median of 1-3 rows at 3^3 and 7^3), in a map
-/// of shuffled rows a third of the set away; prefetching pays only in the second case (see
-/// `simd::fma_rows`).
+/// sources count as scattered. In a map of sorted rows a voxel's neighbours sit next to the
+/// previous voxel's (the real scan at 0.2 m, 3^3 and 7^3: a median of 1 row, 90% within 8 and 23
+/// rows), in a map of the same rows shuffled a quarter of the set away (medians of 7,617 and 9,018
+/// rows of 31,833); prefetching pays only in the second case (see `simd::fma_rows`).
 const SCATTERED_GAP_ROWS: u32 = 64;
 /// Consecutive-pair gaps sampled, evenly over the pairs, to decide [`sources_scattered`].
 const SCATTER_SAMPLES: usize = 1024;

@@ -210,8 +210,10 @@ fn fma_tile<const T: usize, const R: usize, const ACC: bool>(x: &[f32], cin: usi
     }
 }
 
-/// Asks the cache for the `len` values of `x` from `at` (one request per 64-byte line); a hint
-/// that changes no result, and nothing off x86-64 or outside `x`.
+/// Asks the cache for the `len` values of `x` from `at`, one request per 16 values from the first
+/// (a row that starts inside a 64-byte line may leave its last line to the load itself: asking
+/// for the last value too measured no better); a hint that changes no result, and nothing off
+/// x86-64 or outside `x`.
 #[inline(always)]
 pub(super) fn prefetch_row(x: &[f32], at: usize, len: usize) {
     #[cfg(target_arch = "x86_64")]
