@@ -22,8 +22,12 @@ use crate::simd::{self, Isa};
 /// Pairs per weight-gradient task (fixed, so that the summation order is too).
 const WGRAD_CHUNK: usize = 4096;
 /// Pairs per pass of the weight-gradient kernel inside a task (their rows stay in cache while
-/// the kernel sweeps them once per register tile).
-const WGRAD_SUB: usize = 128;
+/// the kernel sweeps them once per register tile). 64 rather than 128: at 64 channels 128 pairs'
+/// copied rows (64 KB) overflow the 32 KB L1 that every tile sweeps them from. Real scan at 0.2 m,
+/// alternating in one process, bitwise the same: 0.80-0.83x the time at 64 channels (3^3 and 7^3,
+/// sorted and shuffled rows, 1 and 2 threads), 0.89-0.96x at 24, 0.94-0.98x at 16 and 32 (one
+/// four-repeat 7^3 cell at 32 channels read 1.12x); 32 pairs measured about the same, 16 slower.
+const WGRAD_SUB: usize = 64;
 
 /// One direction of a plan: pairs of every block of destination rows, as runs per offset.
 #[derive(Debug, Clone)]
