@@ -724,7 +724,7 @@ impl ConvPlan {
         let (feats, grad_out) = (gathered(feats, c_in, self.in_perm.as_ref()), gathered(grad_out, c_out, self.out_perm.as_ref()));
         let (feats, grad_out) = (&feats[..], &grad_out[..]);
         let (src, dst) = (&self.fwd.src, &self.fwd.dst);
-        let pf = self.fwd.scattered;
+        let prefetch = self.fwd.scattered;
         let partials = parallel::map_tasks(tasks.len(), |t| {
             let (_, lo, hi) = tasks[t];
             let mut acc = vec![0f32; kw];
@@ -732,7 +732,7 @@ impl ConvPlan {
             let mut p = lo;
             while p < hi {
                 let q = (p + WGRAD_SUB).min(hi);
-                if pf {
+                if prefetch {
                     // scattered feature rows: fetch the next sub-chunk's while this one is summed
                     simd::prefetch_rows(feats, c_in, &src[q..(q + WGRAD_SUB).min(hi)]);
                 }
