@@ -377,7 +377,7 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
                          "fwd peer": Timed(lambda: torch_peer_conv(x, w, per_offset, n), r),
                          "fb ours": Timed(fb_ours, r), "fb peer": Timed(fb_peer, r)}
                 if sp is not None:
-                    cands.update(spconv_conv_candidates(sp, c, ch, k, r))
+                    cands.update(spconv_conv_candidates(sp, c, ch, k, r, upstream))
                 times = interleaved(cands)
                 t_ours, t_peer, tb_ours, tb_peer = times["fwd ours"], times["fwd peer"], times["fb ours"], times["fb peer"]
                 t_sp, tb_sp = times.get("fwd spconv"), times.get("fb spconv")
@@ -394,9 +394,9 @@ def bench_conv(scans: dict[str, np.ndarray], reps: int, sp, quick: bool) -> None
            "f+b torch", "f+b spconv", "f+b vs best", "rel err"], rows)
 
 
-def spconv_conv_candidates(sp, coords: np.ndarray, ch: int, k: int, reps: int) -> dict[str, Timed]:
+def spconv_conv_candidates(sp, coords: np.ndarray, ch: int, k: int, reps: int, upstream: torch.Tensor) -> dict[str, Timed]:
     """spconv's SubMConv3d forward and forward+backward with cached pairs, at 1 thread (empty when
-    it fails)."""
+    it fails); the backward starts from ``upstream``, the gradient every engine of the row gets."""
     from spconv.core import ConvAlgo
 
     idx, shape = spconv_grid(coords)
@@ -407,8 +407,6 @@ def spconv_conv_candidates(sp, coords: np.ndarray, ch: int, k: int, reps: int) -
         # The pairs are cached in the *output's* indice_dict; a tensor built with that dict reuses them.
         pairs = conv(sp.SparseConvTensor(feats, idx, shape, 1)).indice_dict
         x = sp.SparseConvTensor(feats, idx, shape, 1, indice_dict=pairs)
-
-        upstream = torch.ones(coords.shape[0], ch)  # as `bench_conv`'s engines: one fixed upstream gradient
 
         def fb() -> None:
             xr = sp.SparseConvTensor(feats.detach().requires_grad_(), idx, shape, 1, indice_dict=pairs)
