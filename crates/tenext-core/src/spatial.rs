@@ -954,6 +954,104 @@ pub struct Support {
     tree: KdTree<2>,
     z: Vec<f64>,
     params: SupportParams,
+    /// Which cells hold a traversable point, for the planner's support test (`None` for a cloud
+    /// too spread out for [`CellMask::MAX_CELLS`]).
+    mask: Option<CellMask>,
+}
+
+/// Occupancy of square cells of [`CellMask::CELL`] metres over the traversable points' extent,
+/// one bit per cell. Most of an RRT's samples in a scan's box fall off the scanned ground, where
+/// the exact test (no traversable point within the support radius) has to visit every k-d tree
+/// node near the sample; the mask decides most samples with a few bit tests instead, and leaves
+/// the rest to the exact test, so its answer is always the exact one.
+#[derive(Debug, Clone)]
+struct CellMask {
+    lo: [f64; 2],
+    n: [usize; 2],
+    bits: Vec<u64>,
+}
+
+impl CellMask {
+    /// Cell side (m): its diagonal, 0.354 m, is below the smallest support radius allowed here
+    /// (see [`CellMask::decide`]), so a sample in an occupied cell is supported.
+    const CELL: f64 = 0.25;
+    /// Most cells a mask holds (2^24 bits, 2 MB: a 1 km square).
+    const MAX_CELLS: usize = 1 << 24;
+    /// Most cells [`CellMask::decide`] tests before leaving a sample to the exact test.
+    const MAX_TESTS: usize = 100;
+
+    fn new(xy: &[[f64; 2]]) -> Option<Self> {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for p in xy {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        if xy.is_empty() {
+            return None;
+        }
+        let n = [0, 1].map(|a| ((hi[a] - lo[a]) / Self::CELL).floor() as usize + 1);
+        if n[0].checked_mul(n[1]).is_none_or(|c| c > Self::MAX_CELLS) {
+            return None;
+        }
+        let mut mask = CellMask { lo, n, bits: vec![0; (n[0] * n[1]).div_ceil(64)] };
+        for p in xy {
+            let i = mask.index(mask.cell(p[0], 0) as usize, mask.cell(p[1], 1) as usize);
+            mask.bits[i >> 6] |= 1 << (i & 63);
+        }
+        Some(mask)
+    }
+
+    /// The (unclamped) cell coordinate of `v` along axis `a`.
+    #[inline]
+    fn cell(&self, v: f64, a: usize) -> i64 {
+        ((v - self.lo[a]) / Self::CELL).floor() as i64
+    }
+
+    #[inline]
+    fn index(&self, ix: usize, iy: usize) -> usize {
+        ix * self.n[1] + iy
+    }
+
+    #[inline]
+    fn occupied(&self, ix: usize, iy: usize) -> bool {
+        let i = self.index(ix, iy);
+        self.bits[i >> 6] >> (i & 63) & 1 == 1
+    }
+
+    /// `Some(supported)` when the cells decide whether a traversable point lies within `rho` of
+    /// `p`, `None` when only the exact test can.
+    ///
+    /// Supported: `p`'s own cell is occupied and its diagonal is well inside `rho` (every point of
+    /// the cell is within the diagonal of `p`). Unsupported: no cell that meets the disc's
+    /// bounding box, widened by one cell against rounding at the borders, is occupied.
+    #[inline]
+    fn decide(&self, p: [f64; 2], rho: f64) -> Option<bool> {
+        let (cx, cy) = (self.cell(p[0], 0), self.cell(p[1], 1));
+        let inside = |c: i64, a: usize| c >= 0 && (c as usize) < self.n[a];
+        if inside(cx, 0) && inside(cy, 1) && self.occupied(cx as usize, cy as usize) && Self::CELL * std::f64::consts::SQRT_2 < 0.9 * rho {
+            return Some(true);
+        }
+        let span = |c: f64, a: usize| -> Option<(usize, usize)> {
+            let (l, h) = (self.cell(c - rho, a) - 1, self.cell(c + rho, a) + 1);
+            let (l, h) = (l.max(0), h.min(self.n[a] as i64 - 1));
+            (l <= h).then_some((l as usize, h as usize))
+        };
+        let (Some((x0, x1)), Some((y0, y1))) = (span(p[0], 0), span(p[1], 1)) else {
+            return Some(false); // the disc misses the points' extent
+        };
+        if (x1 - x0 + 1) * (y1 - y0 + 1) > Self::MAX_TESTS {
+            return None;
+        }
+        let any = (x0..=x1).any(|ix| (y0..=y1).any(|iy| self.occupied(ix, iy)));
+        if any {
+            None
+        } else {
+            Some(false)
+        }
+    }
 }
 
 impl Support {
@@ -963,8 +1061,9 @@ impl Support {
         check_rows(points, "traversable points")?;
         let xy: Vec<[f64; 2]> = points.iter().map(|p| [p[0].to_f64(), p[1].to_f64()]).collect();
         let tree = KdTree::new(&xy)?;
+        let mask = CellMask::new(&xy);
         let z = points.iter().map(|p| p[2].to_f64()).collect();
-        Ok(Support { tree, z, params })
+        Ok(Support { tree, z, params, mask })
     }
 
     /// The parameters.
@@ -1011,6 +1110,9 @@ impl Support {
             return false;
         }
         let rho = self.radius_at(p);
+        if let Some(decided) = self.mask.as_ref().and_then(|m| m.decide(p, rho)) {
+            return decided;
+        }
         self.tree.any_within(&p, rho * rho, &mut s.stack)
     }
 
@@ -1357,8 +1459,39 @@ mod tests {
         }
     }
 
+    #[test]
+    fn spatial_cell_mask_decides_clear_cases_and_leaves_the_rest() {
+        let m = CellMask::new(&[[0.0, 0.0], [3.0, 2.0]]).unwrap();
+        assert_eq!(m.decide([0.01, 0.01], 0.5), Some(true), "a sample in an occupied cell");
+        assert_eq!(m.decide([0.01, 0.01], 0.3), None, "a radius below the cell's diagonal");
+        assert_eq!(m.decide([1.5, 1.0], 0.5), Some(false), "no occupied cell near the disc");
+        assert_eq!(m.decide([-9.0, 40.0], 0.5), Some(false), "a disc outside the extent");
+        assert_eq!(m.decide([0.6, 0.0], 0.5), None, "an occupied cell within the widened box");
+        assert_eq!(m.decide([1.5, 1.0], 30.0), None, "too many cells to test");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn spatial_prop_supported_matches_brute_force(seed in 0u64..1_000_000, n in 1usize..300, min_radius in 0.05f64..1.0,
+                                                      on_grid in any::<bool>()) {
+            // patches of points with empty ground between them, and queries on cell borders
+            let mut rng = Lcg::new(seed);
+            let centres = rand_points::<2>(&mut rng, 4, 6.0, false);
+            let snap = |v: f64| if on_grid { (v * 4.0).round() / 4.0 } else { v };
+            let pts: Vec<[f64; 3]> = (0..n).map(|i| {
+                let c = centres[i % 4];
+                [snap(c[0] + rng.uniform(-1.0, 1.0) as f64), snap(c[1] + rng.uniform(-1.0, 1.0) as f64), 0.0]
+            }).collect();
+            let p = SupportParams { min_radius, factor: 0.6, origin: [0.5, -0.5], ..SupportParams::default() };
+            let s = Support::new(&pts, p).unwrap();
+            prop_assert!(s.mask.is_some());
+            let mut scratch = Scratch::default();
+            for q in rand_points::<2>(&mut rng, 60, 9.0, on_grid) {
+                prop_assert_eq!(s.supported_with(q, &mut scratch), brute_support(&pts, p, q).is_some(), "at {:?}", q);
+            }
+        }
+
         #[test]
         fn spatial_prop_2d_matches_brute_force(seed in 0u64..1_000_000, n in 0usize..400, k in 0usize..40,
                                                r in 0.0f64..3.0, grid in any::<bool>()) {
