@@ -972,8 +972,9 @@ struct CellMask {
 }
 
 impl CellMask {
-    /// Cell side (m): its diagonal, 0.354 m, is below the smallest support radius allowed here
-    /// (see [`CellMask::decide`]), so a sample in an occupied cell is supported.
+    /// Cell side (m): its diagonal, 0.354 m, is inside the default smallest support radius
+    /// (0.5 m), so a sample in an occupied cell is supported (smaller radii go to the exact test,
+    /// see [`CellMask::decide`]).
     const CELL: f64 = 0.25;
     /// Most cells a mask holds (2^24 bits, 2 MB: a 1 km square).
     const MAX_CELLS: usize = 1 << 24;
@@ -1035,7 +1036,8 @@ impl CellMask {
             return Some(true);
         }
         let span = |c: f64, a: usize| -> Option<(usize, usize)> {
-            let (l, h) = (self.cell(c - rho, a) - 1, self.cell(c + rho, a) + 1);
+            // saturating: a far sample's cell saturates at the i64 range (and its radius may be inf)
+            let (l, h) = (self.cell(c - rho, a).saturating_sub(1), self.cell(c + rho, a).saturating_add(1));
             let (l, h) = (l.max(0), h.min(self.n[a] as i64 - 1));
             (l <= h).then_some((l as usize, h as usize))
         };
@@ -1468,6 +1470,8 @@ mod tests {
         assert_eq!(m.decide([-9.0, 40.0], 0.5), Some(false), "a disc outside the extent");
         assert_eq!(m.decide([0.6, 0.0], 0.5), None, "an occupied cell within the widened box");
         assert_eq!(m.decide([1.5, 1.0], 30.0), None, "too many cells to test");
+        assert_eq!(m.decide([1e300, -1e300], 0.5), Some(false), "a far sample (cells saturate)");
+        assert_eq!(m.decide([1.5, 1.0], f64::INFINITY), None, "an unbounded radius");
     }
 
     proptest! {
