@@ -671,6 +671,7 @@ fn join_unit<const SPAN: usize>(ik: &[u64], n_in: usize, outs: &[u64], base: usi
 /// The pairs of one kernel column (key offset `off`, z deltas up to `z_max`) for the sorted
 /// output keys `outs` (sorted positions from `base`), pushed to `lists[iz]`: one merge join with
 /// the sorted input keys `ik`, for a step that is not a unit one (see [`join_unit`]).
+#[inline(always)]
 fn join_column(ik: &[u64], outs: &[u64], base: usize, off: i64, z_max: i32, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
     let Some(&k0) = outs.first() else { return };
     let lo_of = |k: u64| (k as i64 + off + d.min as i64) as u64;

@@ -981,18 +981,11 @@ impl CellMask {
     /// Most cells [`CellMask::decide`] tests before leaving a sample to the exact test.
     const MAX_TESTS: usize = 100;
 
-    fn new(xy: &[[f64; 2]]) -> Option<Self> {
-        let mut lo = [f64::INFINITY; 2];
-        let mut hi = [f64::NEG_INFINITY; 2];
-        for p in xy {
-            for a in 0..2 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        if xy.is_empty() {
-            return None;
-        }
+    /// The mask of `xy`, whose bounding box `[xmin, xmax, ymin, ymax]` is `bounds` (the k-d
+    /// tree's root box, which is at hand); `None` without points.
+    fn new(xy: &[[f64; 2]], bounds: Option<[f64; 4]>) -> Option<Self> {
+        let [x0, x1, y0, y1] = bounds?;
+        let (lo, hi) = ([x0, y0], [x1, y1]);
         let n = [0, 1].map(|a| ((hi[a] - lo[a]) / Self::CELL).floor() as usize + 1);
         if n[0].checked_mul(n[1]).is_none_or(|c| c > Self::MAX_CELLS) {
             return None;
@@ -1063,9 +1056,10 @@ impl Support {
         check_rows(points, "traversable points")?;
         let xy: Vec<[f64; 2]> = points.iter().map(|p| [p[0].to_f64(), p[1].to_f64()]).collect();
         let tree = KdTree::new(&xy)?;
-        let mask = CellMask::new(&xy);
         let z = points.iter().map(|p| p[2].to_f64()).collect();
-        Ok(Support { tree, z, params, mask })
+        let mut support = Support { tree, z, params, mask: None };
+        support.mask = CellMask::new(&xy, support.bounds());
+        Ok(support)
     }
 
     /// The parameters.
@@ -1463,7 +1457,7 @@ mod tests {
 
     #[test]
     fn spatial_cell_mask_decides_clear_cases_and_leaves_the_rest() {
-        let m = CellMask::new(&[[0.0, 0.0], [3.0, 2.0]]).unwrap();
+        let m = CellMask::new(&[[0.0, 0.0], [3.0, 2.0]], Some([0.0, 3.0, 0.0, 2.0])).unwrap();
         assert_eq!(m.decide([0.01, 0.01], 0.5), Some(true), "a sample in an occupied cell");
         assert_eq!(m.decide([0.01, 0.01], 0.3), None, "a radius below the cell's diagonal");
         assert_eq!(m.decide([1.5, 1.0], 0.5), Some(false), "no occupied cell near the disc");
