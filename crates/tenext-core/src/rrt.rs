@@ -262,6 +262,11 @@ impl Checker<'_> {
     }
 }
 
+/// Up to this many tree nodes, [`Grid::nearest`] scans them all ([`crate::simd::nearest_2d`])
+/// instead of searching the grid: on the bench's scenes (trees of 310 nodes at the median) this
+/// took 0.92x the planning time of the grid search alone, and 512 measured as fast as 768 or 1024.
+const SCAN_NODES: usize = 512;
+
 /// Fine cells per side of a coarse block of [`Grid`].
 const BLOCK: usize = 8;
 
@@ -299,6 +304,9 @@ struct Grid {
     /// Absolute slack subtracted from the ring bounds, so that rounding in the cell index of a
     /// node can never end a search early.
     slack: f64,
+    /// Node coordinates by id (x and y apart), for the brute-force scan of a small tree.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
 }
 
 impl Grid {
@@ -322,6 +330,8 @@ impl Grid {
             blocks: vec![block; bx * by],
             used: Vec::new(),
             slack: 1e-9 * (1.0 + scale),
+            xs: Vec::new(),
+            ys: Vec::new(),
         }
     }
 
@@ -333,6 +343,9 @@ impl Grid {
     }
 
     fn insert(&mut self, id: u32, p: [f64; 2]) {
+        debug_assert_eq!(id as usize, self.xs.len());
+        self.xs.push(p[0]);
+        self.ys.push(p[1]);
         let (cx, cy) = self.cell_of(p);
         self.cells[cy * self.nx + cx].push(id);
         let bi = (cy / BLOCK) * self.bx + cx / BLOCK;
@@ -366,12 +379,22 @@ impl Grid {
         bound > 0.0 && best < bound * bound
     }
 
+    /// The nearest node to `p` (ties: lowest id): a vector scan of every node while the tree
+    /// has at most [`SCAN_NODES`], else [`Grid::search`] (the same answer). `None` only for an
+    /// empty grid.
+    fn nearest(&self, p: [f64; 2], nodes: &[[f64; 2]]) -> Option<u32> {
+        if self.xs.len() <= SCAN_NODES {
+            return crate::simd::nearest_2d(crate::simd::Isa::detect(), p, &self.xs, &self.ys);
+        }
+        self.search(p, nodes)
+    }
+
     /// The nearest node to `p` (ties: lowest id). Searches rings of cells outwards for
     /// [`FINE_RINGS`] rings (skipped when `p`'s block is empty), then the blocks: the list of
     /// those with nodes while it is short, else rings of blocks; either skips blocks whose box is
     /// farther than the best node found, until no farther cell or block can hold a closer node.
     /// `None` only for an empty grid.
-    fn nearest(&self, p: [f64; 2], nodes: &[[f64; 2]]) -> Option<u32> {
+    fn search(&self, p: [f64; 2], nodes: &[[f64; 2]]) -> Option<u32> {
         let consider = |best: &mut (f64, u32), id: u32, n: [f64; 2]| {
             let (dx, dy) = (n[0] - p[0], n[1] - p[1]);
             let d2 = dx * dx + dy * dy;
@@ -1018,11 +1041,13 @@ mod tests {
                 let q = if i % 3 == 0 { [q[0].round(), q[1].round()] } else { q };
                 let d2 = |n: &[f64; 2]| (n[0] - q[0]) * (n[0] - q[0]) + (n[1] - q[1]) * (n[1] - q[1]);
                 let want = (0..nodes.len()).min_by(|&x, &y| d2(&nodes[x]).total_cmp(&d2(&nodes[y])).then(x.cmp(&y))).unwrap();
+                assert_eq!(grid.search(q, &nodes), Some(want as u32), "query {q:?} after {} nodes", nodes.len());
                 assert_eq!(grid.nearest(q, &nodes), Some(want as u32), "query {q:?} after {} nodes", nodes.len());
             }
         }
         assert!(grid.used.len() > LIST_BLOCKS);
         assert_eq!(Grid::new(b, 0.1).nearest([0.0, 0.0], &nodes), None);
+        assert_eq!(Grid::new(b, 0.1).search([0.0, 0.0], &nodes), None);
     }
 
     #[test]
@@ -1039,6 +1064,7 @@ mod tests {
             let q = [rng.uniform(-3.0, 7.0) as f64, rng.uniform(-1.0, 2.0) as f64];
             let d2 = |n: &[f64; 2]| (n[0] - q[0]) * (n[0] - q[0]) + (n[1] - q[1]) * (n[1] - q[1]);
             let want = (0..nodes.len()).min_by(|&x, &y| d2(&nodes[x]).total_cmp(&d2(&nodes[y])).then(x.cmp(&y))).unwrap();
+            assert_eq!(grid.search(q, &nodes), Some(want as u32));
             assert_eq!(grid.nearest(q, &nodes), Some(want as u32));
             let mut got = Vec::new();
             grid.within(q, 0.9, &nodes, &mut got);

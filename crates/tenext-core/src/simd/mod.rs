@@ -304,6 +304,74 @@ fn voxel_words_portable(points: &[[f32; 3]], q: &VoxelWords, first: u64, out: &m
     }
 }
 
+/// The index of the point `(xs[i], ys[i])` nearest to `p` (squared distance `dx * dx + dy * dy`;
+/// ties: the lowest index), or `None` for no points. The RRT's nearest-node search on a small
+/// tree, where a scan of every node in vector registers beats a grid search. Exact: every variant
+/// computes the same distances and compares them, so all agree bitwise.
+pub(crate) fn nearest_2d(isa: Isa, p: [f64; 2], xs: &[f64], ys: &[f64]) -> Option<u32> {
+    assert_eq!(xs.len(), ys.len(), "one y per x");
+    assert!(xs.len() <= u32::MAX as usize, "at most 2^32 - 1 points");
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512f && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::nearest_2d_avx512(p, xs, ys) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2Fma && isa.is_supported() {
+        // SAFETY: `is_supported` checked the CPU features the function is compiled for.
+        return unsafe { x86::nearest_2d_avx2(p, xs, ys) };
+    }
+    let _ = isa;
+    nearest_2d_portable(p, xs, ys)
+}
+
+/// The portable body of [`nearest_2d`]: [`NEAREST_LANES`] independent lanes with branch-free
+/// selects (what lets the loop vectorise), each keeping its best distance and index; within a
+/// lane indices only grow, so the strict `<` keeps a tie's lowest index, and the lanes are merged
+/// by (distance, index).
+#[inline(always)]
+fn nearest_2d_portable(p: [f64; 2], xs: &[f64], ys: &[f64]) -> Option<u32> {
+    const L: usize = NEAREST_LANES;
+    let n = xs.len().min(ys.len());
+    let (xs, ys) = (&xs[..n], &ys[..n]);
+    let mut best = [f64::INFINITY; L];
+    let mut best_id = [u64::MAX; L];
+    let mut ids: [u64; L] = std::array::from_fn(|l| l as u64);
+    // whole chunks indexed with constant bounds into register-held lane arrays (a closure over
+    // them made LLVM keep them in memory and store through masks, slow on some CPUs)
+    #[allow(clippy::needless_range_loop)]
+    for (cx, cy) in xs.chunks_exact(L).zip(ys.chunks_exact(L)) {
+        for l in 0..L {
+            let (dx, dy) = (cx[l] - p[0], cy[l] - p[1]);
+            let d2 = dx * dx + dy * dy;
+            let closer = d2 < best[l];
+            best[l] = if closer { d2 } else { best[l] };
+            best_id[l] = if closer { ids[l] } else { best_id[l] };
+            ids[l] += L as u64;
+        }
+    }
+    let done = n - n % L;
+    for (j, (&x, &y)) in xs[done..].iter().zip(&ys[done..]).enumerate() {
+        let (dx, dy) = (x - p[0], y - p[1]);
+        let d2 = dx * dx + dy * dy;
+        if d2 < best[j] {
+            best[j] = d2;
+            best_id[j] = (done + j) as u64;
+        }
+    }
+    let mut out = (f64::INFINITY, u64::MAX);
+    for l in 0..L {
+        if best[l] < out.0 || (best[l] == out.0 && best_id[l] < out.1) {
+            out = (best[l], best_id[l]);
+        }
+    }
+    (out.1 != u64::MAX).then_some(out.1 as u32)
+}
+
+/// Lanes of [`nearest_2d_portable`]: four AVX2 registers of four `f64`, enough independent
+/// chains to hide the compare-and-blend latency.
+const NEAREST_LANES: usize = 8;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,6 +450,31 @@ mod tests {
             1.0 - (-a * a).exp() / (std::f64::consts::PI.sqrt() * (a + f))
         };
         v.copysign(x)
+    }
+
+    #[test]
+    fn nearest_2d_twins_agree_with_brute_force() {
+        let mut rng = Lcg::new(11);
+        // lane groups and remainders; a coarse grid makes many exact ties, which the lowest index wins
+        for n in [0usize, 1, 3, 15, 16, 17, 31, 33, 100, 1000] {
+            for grid in [false, true] {
+                let pts: Vec<[f64; 2]> = (0..n)
+                    .map(|_| {
+                        let (x, y) = (rng.uniform(-20.0, 20.0) as f64, rng.uniform(-20.0, 20.0) as f64);
+                        if grid { [(x / 4.0).round() * 4.0, (y / 4.0).round() * 4.0] } else { [x, y] }
+                    })
+                    .collect();
+                let (xs, ys): (Vec<f64>, Vec<f64>) = pts.iter().map(|p| (p[0], p[1])).unzip();
+                for _ in 0..50 {
+                    let q = [(rng.uniform(-24.0, 24.0) as f64).round() * if grid { 1.0 } else { 1.01 }, rng.uniform(-24.0, 24.0) as f64];
+                    let d2 = |p: &[f64; 2]| (p[0] - q[0]) * (p[0] - q[0]) + (p[1] - q[1]) * (p[1] - q[1]);
+                    let want = (0..n).min_by(|&a, &b| d2(&pts[a]).total_cmp(&d2(&pts[b])).then(a.cmp(&b))).map(|i| i as u32);
+                    for isa in all_isas() {
+                        assert_eq!(nearest_2d(isa, q, &xs, &ys), want, "{isa:?} n {n} grid {grid} q {q:?}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

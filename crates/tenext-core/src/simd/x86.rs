@@ -406,3 +406,21 @@ pub(super) unsafe fn point_bounds_avx2<T: super::Coord>(points: &[[T; 3]]) -> ([
 pub(super) unsafe fn point_bounds_avx512<T: super::Coord>(points: &[[T; 3]]) -> ([[T; 3]; 2], bool) {
     super::point_bounds_portable(points)
 }
+
+/// `super::nearest_2d` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn nearest_2d_avx2(p: [f64; 2], xs: &[f64], ys: &[f64]) -> Option<u32> {
+    super::nearest_2d_portable(p, xs, ys)
+}
+
+/// `super::nearest_2d` compiled for AVX-512.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f,avx2,fma")]
+pub(super) unsafe fn nearest_2d_avx512(p: [f64; 2], xs: &[f64], ys: &[f64]) -> Option<u32> {
+    super::nearest_2d_portable(p, xs, ys)
+}
