@@ -631,6 +631,11 @@ impl<const D: usize> KdTree<D> {
         s.heap.first().map_or(f64::INFINITY, |h| h.0)
     }
 
+    /// The leaf buckets: each one's tight box `(lo, hi)` and its points.
+    pub(crate) fn leaves(&self) -> impl Iterator<Item = ([f64; D], [f64; D], &[[f64; D]])> + '_ {
+        self.nodes.iter().filter(|n| n.right == LEAF).map(|n| (n.lo, n.hi, &self.pts[n.start as usize..n.end as usize]))
+    }
+
     /// [`KdTree::disc_free`] without input checks.
     pub(crate) fn disc_free_unchecked(&self, p: &[f64; D], r: f64, s: &mut Scratch) -> bool {
         let r2 = r * r;
