@@ -1130,4 +1130,3 @@ mod limit_tests {
         assert!(r.success && r.path.len() >= 2, "{:?}", r.path);
     }
 }
-

@@ -1,13 +1,16 @@
-//! Runtime-dispatched SIMD kernels of the fused sparse convolution (the crate's only `unsafe`).
+//! Runtime-dispatched SIMD kernels of the fused sparse convolution, and of a few per-point loops
+//! (voxelize's sort words and bounds, the planner's nearest-node scan): the crate's only `unsafe`.
 //!
-//! Each kernel has one portable body in `kernels.rs`. Called directly, that body is the safe
-//! scalar twin; `x86.rs` instantiates it inside `#[target_feature]` functions for AVX-512 and
-//! AVX2 + FMA. [`Isa::detect`] picks the best one the CPU supports (once, cached), and the
-//! dispatchers below call a target-feature function only for an ISA that was detected: that
-//! check is what makes the `unsafe` calls sound. `TENEXT_SIMD=scalar|avx2|avx512` caps the choice
-//! (never above what the CPU has), e.g. to compare ISAs from Python.
+//! Each kernel has one portable body (the convolution's in `kernels.rs`, the others here).
+//! Called directly, that body is the safe scalar twin; `x86.rs` instantiates it inside
+//! `#[target_feature]` functions for AVX-512 and AVX2 + FMA. [`Isa::detect`] picks the best one
+//! the CPU supports (once, cached), and the dispatchers below call a target-feature function only
+//! for an ISA that was detected: that check is what makes the `unsafe` calls sound.
+//! `TENEXT_SIMD=scalar|avx2|avx512` caps the choice (never above what the CPU has), e.g. to
+//! compare ISAs from Python.
 //!
-//! All variants accumulate with fused multiply-adds in the same order, so they agree bitwise.
+//! All variants accumulate with fused multiply-adds in the same order (the point loops use no
+//! fused operations), so they agree bitwise.
 
 mod kernels;
 #[cfg(target_arch = "x86_64")]
