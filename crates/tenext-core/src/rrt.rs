@@ -205,7 +205,8 @@ fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
 /// The validity checks, counting each call.
 struct Checker<'a> {
     obstacles: &'a KdTree<2>,
-    /// Decides most disc and swept-disc tests at radius `r` without the k-d tree.
+    /// Decides most disc and swept-disc tests at radius `r` without the k-d tree (set once start
+    /// and goal are checked).
     clearance: Option<ClearanceMask>,
     support: &'a Support,
     r: f64,
@@ -676,12 +677,9 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
     }
 
     let r = params.robot_radius + params.margin;
-    // built per plan, for the plan's radius: 0.14 ms on a bench scene of 9.7k obstacle points,
-    // which the plan's tests repay (0.91-0.93x the planning time at the median pair)
-    let clearance = ClearanceMask::new(obstacles, r, bounds);
     let mut chk = Checker {
         obstacles,
-        clearance,
+        clearance: None,
         support,
         r,
         resolution: params.edge_resolution,
@@ -718,6 +716,10 @@ pub fn plan_rrt(obstacles: &KdTree<2>, support: &Support, start: [f64; 2], goal:
         }
     };
 
+    // Built per plan, for the plan's radius, once start and goal are valid (a plan that fails
+    // there skips it; their two checks are exact): 0.14 ms on a bench scene of 9.7k obstacle
+    // points, which the search's tests repay (0.91-0.93x the planning time at the median pair).
+    chk.clearance = ClearanceMask::new(obstacles, r, bounds);
     let star = params.star;
     let mut tree = Tree { pos: Vec::new(), parent: Vec::new(), cost: Vec::new(), children: Vec::new() };
     tree.push(start, ROOT, 0.0, star);
