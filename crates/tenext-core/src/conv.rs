@@ -134,12 +134,21 @@ fn check_rows(idx: &[i32], n: usize, what: &str) -> Result<Vec<u32>> {
 }
 
 /// `idx` as rows (in place: the vector is reused) after the same check as [`check_rows`].
+///
+/// The check is one unsigned compare per index, OR-ed together: x86-64's baseline (SSE2) has no
+/// vector `i32` min / max, so the min / max fold of [`check_rows`] ran scalar, about 4
+/// instructions an index (a 3^3 map's plan spent 5% of the map's instructions there).
 fn into_rows(idx: Vec<i32>, n: usize, what: &str) -> Result<Vec<u32>> {
+    // rows are int32: `0 <= v < n` iff `v as u32 < min(n, 2^31)` (a negative v is at least 2^31)
+    let limit = n.min(1 << 31) as u32;
     let chunk = parallel::chunk_len(idx.len(), 1 << 16);
-    let bounds = parallel::map_tasks(idx.len().div_ceil(chunk.max(1)), |c| {
-        idx[c * chunk..((c + 1) * chunk).min(idx.len())].iter().fold((i32::MAX, i32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+    let bad = parallel::map_tasks(idx.len().div_ceil(chunk.max(1)), |c| {
+        idx[c * chunk..((c + 1) * chunk).min(idx.len())].iter().fold(0u32, |bad, &v| bad | (v as u32 >= limit) as u32)
     });
-    check_bounds(&idx, &bounds, n, what)?;
+    if bad.iter().any(|&b| b != 0) {
+        let first = idx.iter().copied().find(|&v| v < 0 || v as i64 >= n as i64).unwrap_or(-1);
+        return Err(Error::IndexOutOfBounds { what: what.into(), index: first as i64, len: n });
+    }
     Ok(reinterpret_rows(idx))
 }
 
