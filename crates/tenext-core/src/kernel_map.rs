@@ -656,8 +656,23 @@ const PAD: usize = 4;
 /// join ([`join_column`]) mispredicted most of its window tests (a scan's neighbours are present
 /// or absent almost at random). Measured on a real KITTI scan at 0.2 m (3^3, paired in one
 /// process): the search 1.78 -> 1.29 ms at 1 thread, the whole map 0.83-0.95x the time.
+///
+/// A sentinel can only fall into a window that reaches the largest key, `u64::MAX` (batch 1023
+/// at the top of every axis), so the index test that tells it from a real key runs only in a
+/// join whose last (largest) window reaches that far.
 #[inline(always)]
 fn join_unit<const SPAN: usize>(ik: &[u64], n_in: usize, outs: &[u64], base: usize, off: i64, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
+    let Some(&k_last) = outs.last() else { return };
+    if (k_last as i64 + off + d.min as i64) as u64 >= u64::MAX - SPAN as u64 {
+        join_unit_from::<SPAN, true>(ik, n_in, outs, base, off, d, lists)
+    } else {
+        join_unit_from::<SPAN, false>(ik, n_in, outs, base, off, d, lists)
+    }
+}
+
+/// [`join_unit`]'s join; `END`: a window may reach `u64::MAX`, where the sentinels are.
+#[inline(always)]
+fn join_unit_from<const SPAN: usize, const END: bool>(ik: &[u64], n_in: usize, outs: &[u64], base: usize, off: i64, d: &AxisDeltas, lists: &mut [Vec<u64>]) {
     const BLOCK: usize = 256;
     let Some(&k0) = outs.first() else { return };
     let list_of: [usize; 3] = [0, 1, 2].map(|j: i32| d.unit_index(d.min + j) as usize);
@@ -679,7 +694,7 @@ fn join_unit<const SPAN: usize>(ik: &[u64], n_in: usize, outs: &[u64], base: usi
             // key of u64::MAX is possible at batch 1023)
             let bit = |t: usize| {
                 let dist = ik[p + t].wrapping_sub(lo);
-                (((dist <= SPAN as u64) & (p + t < n_in)) as u32) << (dist & 3)
+                (((dist <= SPAN as u64) & (!END || p + t < n_in)) as u32) << (dist & 3)
             };
             let present = bit(0) | bit(1) | bit(2);
             let s = ((base + b * BLOCK + a) as u64) << 32;
@@ -926,7 +941,7 @@ fn write_pairs<const SWAP: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::key::COORD_MIN;
+    use crate::key::{BATCH_MAX, COORD_MAX, COORD_MIN};
     use crate::test_utils::{lidar_like_voxels, Lcg};
     use proptest::prelude::*;
     use std::collections::BTreeMap;
@@ -1035,6 +1050,21 @@ mod tests {
                 crate::set_num_threads(threads);
                 let p = KernelMapParams::new(3);
                 assert_eq!(kernel_map_with_params(c, c, p).unwrap(), brute(c, c, p), "{} sites, {threads} threads", c.len());
+            }
+        }
+    }
+
+    #[test]
+    fn windows_that_reach_the_largest_key_see_no_sentinel() {
+        // batch 1023 at the top of every axis: the key u64::MAX, which the merge join's sentinels
+        // also hold; an output whose windows reach it, with and without an input there
+        let (b, m) = (BATCH_MAX, COORD_MAX);
+        let out = [[b, m - 1, m - 1, m - 1], [b, m - 1, m - 1, m - 2]];
+        let ins = [vec![[b, m - 1, m - 1, m - 1], [b, m, m, m - 1]], vec![[b, m, m, m], [b, m, m, m - 2], [b, m - 1, m, m]]];
+        for inp in &ins {
+            for k in [2, 3] {
+                let p = KernelMapParams::new(k);
+                assert_eq!(kernel_map_with_params(inp, &out, p).unwrap(), brute(inp, &out, p), "k{k}, {inp:?}");
             }
         }
     }
