@@ -12,9 +12,10 @@
 //! `(dx, dy)` the inputs of an output key `K` are a contiguous run of the sorted input keys,
 //! `K + (dx, dy, z window)`, whose lower end only grows with `K`: up to 3^3 one merge join per
 //! kernel column finds every pair (the centre column of a 3^3 submanifold map needs none: a
-//! site's neighbour below it is the previous key or absent). Larger kernels walk the `(b, x, y)` columns instead: for each
-//! output column a merge over the sorted column list finds the neighbouring input columns and
-//! moving pointers the z windows, visiting only columns that exist. Either way the work is linear
+//! site's neighbour below it is the previous key or absent). Larger kernels walk the `(b, x, y)`
+//! columns instead: for each output column a merge over the sorted column list finds the
+//! neighbouring input columns and moving pointers the z windows, visiting only columns that
+//! exist. Either way the work is linear
 //! in voxels and pairs rather than one hash probe per voxel and offset. Pairs are gathered per
 //! output, then placed per offset in the caller's output order, which gives the required
 //! "grouped by offset, sorted by output row" layout without a comparison sort. An even kernel
@@ -690,8 +691,9 @@ fn join_unit_from<const SPAN: usize, const END: bool>(ik: &[u64], n_in: usize, o
                     break;
                 }
             }
-            // bit j: window value lo + j is present (a sentinel past the inputs is not: a real
-            // key of u64::MAX is possible at batch 1023)
+            // bit j: window value lo + j is present (a sentinel past the inputs is not; only a
+            // window reaching u64::MAX, `END`, needs the index test: a real key of u64::MAX is
+            // possible at batch 1023)
             let bit = |t: usize| {
                 let dist = ik[p + t].wrapping_sub(lo);
                 (((dist <= SPAN as u64) & (!END || p + t < n_in)) as u32) << (dist & 3)
