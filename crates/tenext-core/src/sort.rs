@@ -28,8 +28,11 @@ const NARROW_DIGIT_BITS: u32 = 11;
 /// they save.
 const WIDE_DIGIT_MIN: usize = 1 << 14;
 const BUCKETS: usize = 1 << MAX_DIGIT_BITS;
-/// Elements per task below which a pass is not split.
-const MIN_TASK: usize = 1 << 14;
+/// Elements per task below which a pass is not split. With 2^14 the 31,833 keys of a real scan
+/// at 0.2 m were sorted in one task at any thread count; split in two, a 3^3 kernel map of them
+/// from shuffled rows takes 0.93-0.95x the time at two threads (and 20k keys at 0.3 m
+/// 0.94x; 2,000 alternating calls in one process, five runs).
+const MIN_TASK: usize = 1 << 13;
 /// Bucket counts of one digit over one task's elements.
 pub(crate) type Hist = Box<[u32; BUCKETS]>;
 
@@ -586,6 +589,7 @@ mod tests {
             crate::set_num_threads(t);
             check(&keys);
             check(&keys[..70_001]);
+            check(&keys[..20_001]); // two tasks of at least MIN_TASK at two and three threads
         }
         crate::set_num_threads(2);
     }
