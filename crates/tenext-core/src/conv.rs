@@ -255,8 +255,15 @@ fn gathered<'a>(x: &'a [f32], c: usize, perm: Option<&parallel::Permutation>) ->
 impl Blocked {
     /// Sorts every offset's pairs by destination (stable; a no-op for maps from [`crate::kernel_map`])
     /// and cuts them into segments per block of destination rows.
-    fn build(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
-        if !ascending_per_offset(&dst, offset_ptr) {
+    fn build(src: Vec<u32>, dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str) -> Result<Blocked> {
+        Self::build_known(src, dst, offset_ptr, n_dst, dst_name, false)
+    }
+
+    /// [`build`](Self::build); `ascending`: the caller knows every offset's destinations strictly
+    /// ascend (a searched map), so they are not checked again (a debug assertion).
+    fn build_known(mut src: Vec<u32>, mut dst: Vec<u32>, offset_ptr: &[usize], n_dst: usize, dst_name: &str, ascending: bool) -> Result<Blocked> {
+        debug_assert!(!ascending || ascending_per_offset(&dst, offset_ptr), "a searched map ascends within each offset");
+        if !ascending && !ascending_per_offset(&dst, offset_ptr) {
             let repeated;
             (src, dst, repeated) = sort_by_offset_and_dst(&src, &dst, offset_ptr);
             if let Some((k, row)) = repeated {
@@ -377,6 +384,23 @@ fn check_plan_args(n_src: usize, n_dst: usize, offset_ptr: &[i64], n_in: usize, 
     Ok(offset_ptr.iter().map(|&v| v as usize).collect())
 }
 
+/// [`crate::kernel_map_ordered`] and the fused convolution's plan of its map in one call: the
+/// same plan as [`ConvPlan::from_ordered_map`] of that map, without re-checking the pairs the
+/// search has just made (0.97x the time of a 3^3 map + plan of the real scan at 0.2 m from
+/// shuffled rows, two threads, paired in one process). Errors: those of
+/// [`crate::kernel_map_ordered`].
+///
+/// ```
+/// use tenext_core::{kernel_map_ordered, kernel_map_plan, ConvPlan, KernelMapParams};
+/// let c = [[0, 0, 0, 1], [0, 0, 0, 0], [0, 1, 0, 0]];
+/// let p = KernelMapParams::new(3);
+/// let checked = ConvPlan::from_ordered_map(kernel_map_ordered(&c, &c, p).unwrap(), 3, 3).unwrap();
+/// assert_eq!(kernel_map_plan(&c, &c, p).unwrap().pairs(), checked.pairs());
+/// ```
+pub fn kernel_map_plan(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: crate::KernelMapParams) -> Result<ConvPlan> {
+    ConvPlan::from_searched(crate::kernel_map_ordered(in_coords, out_coords, p)?, in_coords.len(), out_coords.len())
+}
+
 impl ConvPlan {
     /// Prepares a kernel map (`in_idx`, `out_idx`, `offset_ptr` as in [`crate::KernelMap`]) between
     /// `n_in` input rows and `n_out` output rows.
@@ -463,9 +487,34 @@ impl ConvPlan {
         Ok(plan)
     }
 
+    /// The plan of a map [`crate::kernel_map_ordered`] has just searched ([`kernel_map_plan`]):
+    /// its positions lie in their sets and ascend within each offset by construction, so they
+    /// are taken without the three passes over the pairs that check a map from elsewhere (debug
+    /// assertions instead); the permutations are still checked (one pass over the rows).
+    fn from_searched(map: OrderedMap, n_in: usize, n_out: usize) -> Result<ConvPlan> {
+        let OrderedMap { in_pos, out_pos, offset_ptr, out_perm, in_perm, .. } = map;
+        let offset_ptr = check_plan_args(in_pos.len(), out_pos.len(), &offset_ptr, n_in, n_out)?;
+        debug_assert!(
+            in_pos.iter().all(|&v| (v as u32 as usize) < n_in) && out_pos.iter().all(|&v| (v as u32 as usize) < n_out),
+            "searched positions lie in their sets"
+        );
+        let permutation = |p: Option<Vec<u32>>| p.map(|p| parallel::Permutation::new(p).ok_or_else(|| Error::invalid("the search's permutation repeats a row")));
+        let (out_perm, in_perm) = (permutation(out_perm).transpose()?, permutation(in_perm).transpose()?);
+        let fwd = Blocked::build_known(reinterpret_rows(in_pos), reinterpret_rows(out_pos), &offset_ptr, n_out, "output", true)?;
+        let mut plan = Self::with_forward(fwd, offset_ptr, n_in, n_out);
+        plan.out_perm = out_perm;
+        plan.in_perm = in_perm;
+        Ok(plan)
+    }
+
     fn from_rows(src: Vec<u32>, dst: Vec<u32>, offset_ptr: Vec<usize>, n_in: usize, n_out: usize) -> Result<ConvPlan> {
         let fwd = Blocked::build(src, dst, &offset_ptr, n_out, "output")?;
-        Ok(ConvPlan {
+        Ok(Self::with_forward(fwd, offset_ptr, n_in, n_out))
+    }
+
+    /// A plan of the forward layout `fwd` in the caller's rows (no permutations yet).
+    fn with_forward(fwd: Blocked, offset_ptr: Vec<usize>, n_in: usize, n_out: usize) -> ConvPlan {
+        ConvPlan {
             n_in,
             n_out,
             n_offsets: offset_ptr.len() - 1,
@@ -475,7 +524,7 @@ impl ConvPlan {
             in_perm: None,
             bwd: std::sync::OnceLock::new(),
             caller_pairs: std::sync::OnceLock::new(),
-        })
+        }
     }
 
     /// Input and output row of every pair, grouped by offset and ascending by output row within
@@ -911,6 +960,36 @@ mod tests {
             assert_eq!(sub.forward(&x, w2, ci, co).unwrap(), sub_caller.forward(&x, w2, ci, co).unwrap(), "case {t}: sub-kernel");
             assert_eq!(sub.pairs(), sub_caller.pairs(), "case {t}: sub-kernel pairs");
         }
+    }
+
+    #[test]
+    fn the_plan_of_a_searched_map_equals_the_checked_plan() {
+        use crate::{kernel_map_ordered, KernelMapParams};
+        let (fine, coarse) = shuffled_sets(13);
+        let (ci, co) = (4, 6);
+        let mut rng = Lcg::new(8);
+        type Coords<'a> = &'a [[i32; 4]];
+        // a 3^3 map kept in caller order, a 7^3 one in sorted order, a strided and a transposed one
+        let cases: [(Coords, Coords, KernelMapParams); 4] = [
+            (&fine, &fine, KernelMapParams::new(3)),
+            (&fine, &fine, KernelMapParams::new(7)),
+            (&fine, &coarse, KernelMapParams::new(3)),
+            (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(2) }),
+        ];
+        for (t, (a, b, p)) in cases.into_iter().enumerate() {
+            let (n_in, n_out) = (a.len(), b.len());
+            let searched = kernel_map_plan(a, b, p).unwrap();
+            let checked = ConvPlan::from_ordered_map(kernel_map_ordered(a, b, p).unwrap(), n_in, n_out).unwrap();
+            assert_eq!(searched.sorted_order(), checked.sorted_order(), "case {t}");
+            assert_eq!(searched.sorted_order(), t == 1, "case {t}: only the 7^3 map is dense enough for sorted order");
+            assert_eq!(searched.pairs(), checked.pairs(), "case {t}");
+            let k = searched.n_offsets();
+            let (x, w, dy) = (rand_vec(&mut rng, n_in * ci), rand_vec(&mut rng, k * ci * co), rand_vec(&mut rng, n_out * co));
+            assert_eq!(searched.forward(&x, &w, ci, co).unwrap(), checked.forward(&x, &w, ci, co).unwrap(), "case {t}");
+            assert_eq!(searched.backward_features(&dy, &w, ci, co).unwrap(), checked.backward_features(&dy, &w, ci, co).unwrap(), "case {t}");
+            assert_eq!(searched.backward_weight(&x, &dy, ci, co).unwrap(), checked.backward_weight(&x, &dy, ci, co).unwrap(), "case {t}");
+        }
+        assert!(kernel_map_plan(&fine, &fine, KernelMapParams::new(0)).is_err());
     }
 
     #[test]

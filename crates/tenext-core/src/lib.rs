@@ -62,7 +62,7 @@ mod voxelize;
 #[cfg(any(test, feature = "test-utils"))]
 pub mod test_utils;
 
-pub use conv::{ConvPlan, ThenLinear};
+pub use conv::{kernel_map_plan, ConvPlan, ThenLinear};
 pub use dense::{layer_norm, linear, linear_parts, Activation, Head, LinearPart, RowNorm};
 pub use downsample::{downsample, Downsampled};
 pub use error::{Error, Result};

@@ -103,7 +103,7 @@ pub fn kernel_map_plan<'py>(
     let params = KernelMapParams { kernel_size, tensor_stride, dilation, transposed };
     let plan = on_coords(py, in_coords, out_coords, |a, b| {
         // a dense map in the sets' sorted order: no placement in caller order, blocks of neighbours
-        tenext_core::ConvPlan::from_ordered_map(tenext_core::kernel_map_ordered(a, b, params)?, a.len(), b.len())
+        tenext_core::kernel_map_plan(a, b, params)
     })?;
     let offset_ptr = plan.offset_ptr().iter().map(|&p| p as i64).collect();
     Ok((vec_to_numpy(py, offset_ptr), PyConvPlan::from(plan)))
