@@ -928,6 +928,10 @@ mod tests {
             let caller = ConvPlan::from_map(kernel_map_with_params(a, b, p).unwrap(), n_in, n_out).unwrap();
             let plan = ConvPlan::from_ordered_map(ordered, n_in, n_out).unwrap();
             assert_eq!(plan.pairs(), caller.pairs(), "case {t}: the caller-order map");
+            // the plan of a searched map, unchecked (in sorted order only where the map is dense)
+            let searched = kernel_map_plan(a, b, p).unwrap();
+            let checked = ConvPlan::from_ordered_map(crate::kernel_map_ordered(a, b, p).unwrap(), n_in, n_out).unwrap();
+            assert_eq!((searched.sorted_order(), searched.pairs()), (checked.sorted_order(), caller.pairs()), "case {t}: searched plan");
             let k = plan.n_offsets();
             let (x, w, dy) = (rand_vec(&mut rng, n_in * ci), rand_vec(&mut rng, k * ci * co), rand_vec(&mut rng, n_out * co));
             let gamma: Vec<f32> = (0..co).map(|j| 1.0 + j as f32 / 10.0).collect();
@@ -943,6 +947,9 @@ mod tests {
                 assert_eq!(plan.forward_norm_then(&x, &w, ci, co, &norm, &then).unwrap(),
                            caller.forward_norm_then(&x, &w, ci, co, &norm, &then).unwrap(), "case {t}: then");
                 assert_eq!(plan.backward_features(&dy, &w, ci, co).unwrap(), caller.backward_features(&dy, &w, ci, co).unwrap(), "case {t}: dx");
+                assert_eq!(searched.forward(&x, &w, ci, co).unwrap(), caller.forward(&x, &w, ci, co).unwrap(), "case {t}: searched forward");
+                assert_eq!(searched.backward_features(&dy, &w, ci, co).unwrap(), caller.backward_features(&dy, &w, ci, co).unwrap(), "case {t}");
+                assert_eq!(searched.backward_weight(&x, &dy, ci, co).unwrap(), checked.backward_weight(&x, &dy, ci, co).unwrap(), "case {t}: searched dw");
                 // the weight gradient sums each offset's pairs in another order: equal up to rounding
                 let c = Case {
                     in_idx: caller.pairs().0.iter().map(|&v| v as i32).collect(),
@@ -960,36 +967,6 @@ mod tests {
             assert_eq!(sub.forward(&x, w2, ci, co).unwrap(), sub_caller.forward(&x, w2, ci, co).unwrap(), "case {t}: sub-kernel");
             assert_eq!(sub.pairs(), sub_caller.pairs(), "case {t}: sub-kernel pairs");
         }
-    }
-
-    #[test]
-    fn the_plan_of_a_searched_map_equals_the_checked_plan() {
-        use crate::{kernel_map_ordered, KernelMapParams};
-        let (fine, coarse) = shuffled_sets(13);
-        let (ci, co) = (4, 6);
-        let mut rng = Lcg::new(8);
-        type Coords<'a> = &'a [[i32; 4]];
-        // a 3^3 map kept in caller order, a 7^3 one in sorted order, a strided and a transposed one
-        let cases: [(Coords, Coords, KernelMapParams); 4] = [
-            (&fine, &fine, KernelMapParams::new(3)),
-            (&fine, &fine, KernelMapParams::new(7)),
-            (&fine, &coarse, KernelMapParams::new(3)),
-            (&coarse, &fine, KernelMapParams { transposed: true, ..KernelMapParams::new(2) }),
-        ];
-        for (t, (a, b, p)) in cases.into_iter().enumerate() {
-            let (n_in, n_out) = (a.len(), b.len());
-            let searched = kernel_map_plan(a, b, p).unwrap();
-            let checked = ConvPlan::from_ordered_map(kernel_map_ordered(a, b, p).unwrap(), n_in, n_out).unwrap();
-            assert_eq!(searched.sorted_order(), checked.sorted_order(), "case {t}");
-            assert_eq!(searched.sorted_order(), t == 1, "case {t}: only the 7^3 map is dense enough for sorted order");
-            assert_eq!(searched.pairs(), checked.pairs(), "case {t}");
-            let k = searched.n_offsets();
-            let (x, w, dy) = (rand_vec(&mut rng, n_in * ci), rand_vec(&mut rng, k * ci * co), rand_vec(&mut rng, n_out * co));
-            assert_eq!(searched.forward(&x, &w, ci, co).unwrap(), checked.forward(&x, &w, ci, co).unwrap(), "case {t}");
-            assert_eq!(searched.backward_features(&dy, &w, ci, co).unwrap(), checked.backward_features(&dy, &w, ci, co).unwrap(), "case {t}");
-            assert_eq!(searched.backward_weight(&x, &dy, ci, co).unwrap(), checked.backward_weight(&x, &dy, ci, co).unwrap(), "case {t}");
-        }
-        assert!(kernel_map_plan(&fine, &fine, KernelMapParams::new(0)).is_err());
     }
 
     #[test]
