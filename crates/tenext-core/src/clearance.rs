@@ -7,11 +7,12 @@
 //! holds two bitmaps for one `r`, both dilations of the obstacle cells, and answers only where
 //! they decide, so the planner's answers stay exactly those of the k-d tree.
 //!
-//! Cells are `r / 4` wide, and the kernels below are integer tests on cell offsets. The mask is built from the k-d tree's leaves (a few thousand boxes, not every point: per point
-//! the build cost more than a median plan saves): a small leaf box marks its rectangle of cells
-//! as possibly held and the cell of one of its points as held; a wide one marks its points'
-//! cells. A point is counted in the cell its coordinates floor to; a coordinate that rounds into the
-//! neighbouring cell is covered by widening every kernel by one cell.
+//! Cells are `r / 4` wide, and the kernels below are integer tests on cell offsets. The mask is
+//! built from the k-d tree's leaves (a few thousand boxes, not every point: per point the build
+//! cost more than a median plan saves): a small leaf box marks its rectangle of cells as possibly
+//! held and the cell of one of its points as held; a wide one marks its points' cells. A point is
+//! counted in the cell its coordinates floor to; a coordinate that rounds into the neighbouring
+//! cell is covered by widening every kernel by one cell.
 
 use crate::spatial::KdTree;
 

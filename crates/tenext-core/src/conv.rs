@@ -398,7 +398,7 @@ fn check_plan_args(n_src: usize, n_dst: usize, offset_ptr: &[i64], n_in: usize, 
 /// assert_eq!(kernel_map_plan(&c, &c, p).unwrap().pairs(), checked.pairs());
 /// ```
 pub fn kernel_map_plan(in_coords: &[[i32; 4]], out_coords: &[[i32; 4]], p: crate::KernelMapParams) -> Result<ConvPlan> {
-    ConvPlan::from_searched(crate::kernel_map_ordered(in_coords, out_coords, p)?, in_coords.len(), out_coords.len())
+    ConvPlan::of_ordered(crate::kernel_map_ordered(in_coords, out_coords, p)?, in_coords.len(), out_coords.len(), true)
 }
 
 impl ConvPlan {
@@ -468,6 +468,15 @@ impl ConvPlan {
     /// assert_eq!(ordered.pairs(), caller.pairs());
     /// ```
     pub fn from_ordered_map(map: OrderedMap, n_in: usize, n_out: usize) -> Result<ConvPlan> {
+        Self::of_ordered(map, n_in, n_out, false)
+    }
+
+    /// [`from_ordered_map`](Self::from_ordered_map); `searched`: the map is one
+    /// [`crate::kernel_map_ordered`] has just made ([`kernel_map_plan`]), whose positions lie in
+    /// their sets and ascend within each offset by construction, so they are taken without the
+    /// three passes over the pairs that check a map from elsewhere (debug assertions instead).
+    /// The permutations are checked either way (one pass over the rows).
+    fn of_ordered(map: OrderedMap, n_in: usize, n_out: usize, searched: bool) -> Result<ConvPlan> {
         let OrderedMap { in_pos, out_pos, offset_ptr, out_perm, in_perm, .. } = map;
         let offset_ptr = check_plan_args(in_pos.len(), out_pos.len(), &offset_ptr, n_in, n_out)?;
         let checked = |perm: Option<Vec<u32>>, n: usize, what: &str| -> Result<Option<parallel::Permutation>> {
@@ -479,28 +488,16 @@ impl ConvPlan {
             }
         };
         let (out_perm, in_perm) = (checked(out_perm, n_out, "out_perm")?, checked(in_perm, n_in, "in_perm")?);
-        let src = into_rows(in_pos, n_in, "in_pos")?;
-        let dst = into_rows(out_pos, n_out, "out_pos")?;
-        let mut plan = Self::from_rows(src, dst, offset_ptr, n_in, n_out)?;
-        plan.out_perm = out_perm;
-        plan.in_perm = in_perm;
-        Ok(plan)
-    }
-
-    /// The plan of a map [`crate::kernel_map_ordered`] has just searched ([`kernel_map_plan`]):
-    /// its positions lie in their sets and ascend within each offset by construction, so they
-    /// are taken without the three passes over the pairs that check a map from elsewhere (debug
-    /// assertions instead); the permutations are still checked (one pass over the rows).
-    fn from_searched(map: OrderedMap, n_in: usize, n_out: usize) -> Result<ConvPlan> {
-        let OrderedMap { in_pos, out_pos, offset_ptr, out_perm, in_perm, .. } = map;
-        let offset_ptr = check_plan_args(in_pos.len(), out_pos.len(), &offset_ptr, n_in, n_out)?;
-        debug_assert!(
-            in_pos.iter().all(|&v| (v as u32 as usize) < n_in) && out_pos.iter().all(|&v| (v as u32 as usize) < n_out),
-            "searched positions lie in their sets"
-        );
-        let permutation = |p: Option<Vec<u32>>| p.map(|p| parallel::Permutation::new(p).ok_or_else(|| Error::invalid("the search's permutation repeats a row")));
-        let (out_perm, in_perm) = (permutation(out_perm).transpose()?, permutation(in_perm).transpose()?);
-        let fwd = Blocked::build_known(reinterpret_rows(in_pos), reinterpret_rows(out_pos), &offset_ptr, n_out, "output", true)?;
+        let (src, dst) = if searched {
+            debug_assert!(
+                in_pos.iter().all(|&v| (v as u32 as usize) < n_in) && out_pos.iter().all(|&v| (v as u32 as usize) < n_out),
+                "searched positions lie in their sets"
+            );
+            (reinterpret_rows(in_pos), reinterpret_rows(out_pos))
+        } else {
+            (into_rows(in_pos, n_in, "in_pos")?, into_rows(out_pos, n_out, "out_pos")?)
+        };
+        let fwd = Blocked::build_known(src, dst, &offset_ptr, n_out, "output", searched)?;
         let mut plan = Self::with_forward(fwd, offset_ptr, n_in, n_out);
         plan.out_perm = out_perm;
         plan.in_perm = in_perm;
