@@ -396,11 +396,12 @@ where
 /// zeroes that chunk first, so the zeros are written into its cache just before `f` fills them
 /// in, instead of by a pass over the whole output beforehand that leaves memory to be read back.
 #[allow(unsafe_code)]
-pub(crate) fn zeroed_chunks<F>(n: usize, chunk: usize, f: F) -> Vec<f32>
+pub(crate) fn zeroed_chunks<T, F>(n: usize, chunk: usize, f: F) -> Vec<T>
 where
-    F: Fn(usize, &mut [f32]) + Sync + Send,
+    T: Copy + Default + Send,
+    F: Fn(usize, &mut [T]) + Sync + Send,
 {
-    let mut v: Vec<f32> = Vec::with_capacity(n);
+    let mut v: Vec<T> = Vec::with_capacity(n);
     for_each_chunk_mut(&mut v.spare_capacity_mut()[..n], chunk, |i, c| f(i, zero_fill(c)));
     // SAFETY: the chunks cover `0..n`, and `zero_fill` initialised each.
     unsafe { v.set_len(n) };
@@ -434,14 +435,15 @@ fn zero_fill<T: Copy + Default>(c: &mut [std::mem::MaybeUninit<T>]) -> &mut [T] 
 /// `lens_b` (as many of each); the thread that runs `f(i, a_i, b_i)` zeroes piece `i` of both just
 /// before filling them (as [`zeroed_chunks`], for pieces of any sizes).
 #[allow(unsafe_code)]
-pub(crate) fn zeroed_pieces2<T, F>(lens_a: &[usize], lens_b: &[usize], f: F) -> (Vec<T>, Vec<T>)
+pub(crate) fn zeroed_pieces2<A, B, F>(lens_a: &[usize], lens_b: &[usize], f: F) -> (Vec<A>, Vec<B>)
 where
-    T: Copy + Default + Send,
-    F: Fn(usize, &mut [T], &mut [T]) + Sync + Send,
+    A: Copy + Default + Send,
+    B: Copy + Default + Send,
+    F: Fn(usize, &mut [A], &mut [B]) + Sync + Send,
 {
     assert_eq!(lens_a.len(), lens_b.len(), "both outputs need the same number of pieces");
     let (n_a, n_b): (usize, usize) = (lens_a.iter().sum(), lens_b.iter().sum());
-    let (mut va, mut vb): (Vec<T>, Vec<T>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
+    let (mut va, mut vb): (Vec<A>, Vec<B>) = (Vec::with_capacity(n_a), Vec::with_capacity(n_b));
     let pieces: Vec<_> = crate::sort::split_lengths(&mut va.spare_capacity_mut()[..n_a], lens_a)
         .into_iter()
         .zip(crate::sort::split_lengths(&mut vb.spare_capacity_mut()[..n_b], lens_b))
@@ -541,16 +543,21 @@ unsafe fn copy_row(src: &[f32], dst: *mut f32) {
     }
 }
 
-/// `vec![0.0; n]`, written by the pool's threads for large `n`.
+/// `vec![T::default(); n]` (zeros), written by the pool's threads from 1 MB on.
 ///
 /// A big `vec!` of zeros is one `calloc`: once the allocator reuses freed memory (see
 /// `tenext.tune_allocator`) that is a single-threaded memset on the caller's thread.
-pub(crate) fn zeros(n: usize) -> Vec<f32> {
-    const MIN_PARALLEL: usize = 1 << 18;
-    if n < MIN_PARALLEL || num_threads() <= 1 {
-        return vec![0f32; n];
+pub(crate) fn zeros<T: Copy + Default + Send>(n: usize) -> Vec<T> {
+    zeros_from(n, 1 << 20)
+}
+
+/// [`zeros`], written by the pool's threads from `min_bytes` on.
+pub(crate) fn zeros_from<T: Copy + Default + Send>(n: usize, min_bytes: usize) -> Vec<T> {
+    let min_parallel = (min_bytes / std::mem::size_of::<T>().max(1)).max(1);
+    if n < min_parallel || num_threads() <= 1 {
+        return vec![T::default(); n];
     }
-    zeroed_chunks(n, chunk_len(n, MIN_PARALLEL / 4), |_, _| {})
+    zeroed_chunks(n, chunk_len(n, min_parallel / 4), |_, _: &mut [T]| {})
 }
 
 /// A chunk size that gives every thread a few tasks (for load balance) but not tiny ones.

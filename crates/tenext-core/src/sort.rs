@@ -196,9 +196,17 @@ pub(crate) fn new_hist() -> Hist {
     vec![0; BUCKETS].into_boxed_slice().try_into().expect("BUCKETS entries")
 }
 
+/// Bytes from which [`word_buffer`] zeroes its buffer on the pool's threads: voxelize's two
+/// buffers at 0.05 m (110-125k points, 0.9-1 MB each) and its unique pass's keys and counts
+/// zeroed by the threads that fill them took 0.93-0.96x the time at two threads (simulated and
+/// real scans, 0.05 and 0.2 m, back to back and after 20 ms pauses, alternating in one process;
+/// level at one thread).
+const PARALLEL_ZERO_BYTES: usize = 1 << 18;
+
 /// A zeroed buffer of `n` words.
 pub(crate) fn word_buffer(n: usize) -> Vec<AtomicU64> {
-    (0..n).map(|_| AtomicU64::new(0)).collect()
+    // same size and alignment: the collect reuses the allocation
+    parallel::zeros_from::<u64>(n, PARALLEL_ZERO_BYTES).into_iter().map(AtomicU64::new).collect()
 }
 
 /// Radix-sorts `words` (built with `plan`) by key, stably, using `scratch` (same length), one
@@ -318,9 +326,6 @@ impl Runs {
             runs
         });
         Runs { pieces, counts }
-    }
-    pub fn total(&self) -> usize {
-        self.counts.iter().sum()
     }
 }
 
@@ -491,12 +496,11 @@ where
     W: Fn(usize) -> u32 + Sync,
 {
     let runs = Runs::new(sorted, plan);
-    let m = runs.total();
-    let (mut ukeys, mut counts) = (vec![K::default(); m], vec![0u32; m]);
     let first: Vec<usize> = runs.counts.iter().scan(0, |s, &c| Some(std::mem::replace(s, *s + c))).collect();
-    let pieces: Vec<_> = split_lengths(&mut ukeys, &runs.counts).into_iter().zip(split_lengths(&mut counts, &runs.counts)).collect();
-    // (`sorted` and `inverse` are slices, not `&Vec`s, so that the stores leave their pointers in registers)
-    parallel::for_each_owned(pieces, |t, (uk, cn)| {
+    // (`sorted` and `inverse` are slices, not `&Vec`s, so that the stores leave their pointers in
+    // registers.) Each task zeroes its own pieces of keys and counts just before filling them,
+    // instead of one memset of both on the caller's thread first (1.5 MB at 77k voxels).
+    parallel::zeroed_pieces2(&runs.counts, &runs.counts, |t, uk: &mut [K], cn: &mut [u32]| {
         let r = runs.pieces[t].clone();
         if r.is_empty() {
             return;
@@ -522,8 +526,7 @@ where
             inverse[i].store(row, Relaxed);
         }
         cn[v] = count;
-    });
-    (ukeys, counts)
+    })
 }
 
 fn unique_of_sorted(sorted: &Sorted) -> Unique {
