@@ -411,9 +411,11 @@ where
 /// Two new vectors built block by block as [`zeroed_chunks`] builds one: block `b` is chunk `b` of
 /// each (`chunk_a` and `chunk_b` values), zeroed by the thread that then runs `f(block, chunk_a, chunk_b)`.
 /// `n_a / chunk_a` and `n_b / chunk_b` must give the same number of blocks.
-pub(crate) fn zeroed_chunks2<F>(n_a: usize, chunk_a: usize, n_b: usize, chunk_b: usize, f: F) -> (Vec<f32>, Vec<f32>)
+pub(crate) fn zeroed_chunks2<A, B, F>(n_a: usize, chunk_a: usize, n_b: usize, chunk_b: usize, f: F) -> (Vec<A>, Vec<B>)
 where
-    F: Fn(usize, &mut [f32], &mut [f32]) + Sync + Send,
+    A: Copy + Default + Send,
+    B: Copy + Default + Send,
+    F: Fn(usize, &mut [A], &mut [B]) + Sync + Send,
 {
     let (chunk_a, chunk_b) = (chunk_a.max(1), chunk_b.max(1));
     assert_eq!(n_a.div_ceil(chunk_a), n_b.div_ceil(chunk_b), "both outputs need the same number of blocks");

@@ -436,17 +436,18 @@ fn sorted_of_words((words, plan, layout, ranges, hist): Words) -> Sorted {
     let n = words.len();
     debug_assert!(n <= u32::MAX as usize, "the permutation is u32");
     let (sorted, _) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
-    let mut out = Sorted { keys: vec![0; n], perm: vec![0; n] };
     let chunk = parallel::chunk_len(n, MIN_TASK);
-    let pieces: Vec<_> = out.keys.chunks_mut(chunk).zip(out.perm.chunks_mut(chunk)).collect();
-    parallel::for_each_owned(pieces, |t, (k, p)| {
+    let fill = |t: usize, k: &mut [u64], p: &mut [u32]| {
         for ((k, p), w) in k.iter_mut().zip(p.iter_mut()).zip(&sorted[t * chunk..]) {
             let w = w.load(Relaxed);
             *k = layout.key(plan.dense(w));
             *p = plan.index(w) as u32;
         }
-    });
-    out
+    };
+    // each task zeroes its pieces of keys and permutation just before filling them (a 3^3 map of
+    // 25-32k shuffled rows: 0.97-0.99x the time at two threads, paired in one process)
+    let (keys, perm) = parallel::zeroed_chunks2(n, chunk, n, chunk, fill);
+    Sorted { keys, perm }
 }
 
 fn comparison_argsort(keys: &[u64]) -> Sorted {
