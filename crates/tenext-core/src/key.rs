@@ -118,12 +118,17 @@ pub(crate) struct RowScan {
     pub ascending: bool,
 }
 
+/// Rows per piece of [`RowScan::of`]: 2^14, so that a scan's 16-32k voxels at 0.2 m take two
+/// pieces (with 2^15, one): a 3^3 map of 25-32k shuffled rows in 0.96-0.98x the time at two
+/// threads (0.98-1.00x after 20 ms pauses; paired in one process).
+const SCAN_PIECE: usize = 1 << 14;
+
 impl RowScan {
     /// The scan of `coords`, in parallel pieces (branch-free, so each piece vectorises: a
     /// per-row range check with an early exit took 5-10 ns a row, a large share of a small
     /// kernel map).
     pub fn of(coords: &[[i32; 4]]) -> RowScan {
-        const PIECE: usize = 1 << 15;
+        const PIECE: usize = SCAN_PIECE;
         let pieces = crate::parallel::map_tasks(coords.len().div_ceil(PIECE), |t| {
             let piece = &coords[t * PIECE..((t + 1) * PIECE).min(coords.len())];
             let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * PIECE - 1] <= piece[0]);
@@ -222,5 +227,28 @@ mod tests {
             }
         }
         assert!(check_coords(&[], 3).is_ok());
+    }
+
+    #[test]
+    fn a_scan_in_pieces_sees_every_row_and_every_seam() {
+        let n = 3 * SCAN_PIECE + 5;
+        let rows: Vec<[i32; 4]> = (0..n as i32).map(|i| [i / 20_000, i % 97 - 40, i / 7 - 3000, -(i % 5)]).collect();
+        let mut sorted = rows.clone();
+        sorted.sort();
+        for threads in [1, 2] {
+            crate::parallel::set_num_threads(threads);
+            let s = RowScan::of(&sorted);
+            assert!(s.ascending);
+            for f in 0..4 {
+                assert_eq!(s.lo[f], rows.iter().map(|r| r[f]).min().unwrap());
+                assert_eq!(s.hi[f], rows.iter().map(|r| r[f]).max().unwrap());
+            }
+            // one descent, at a seam between pieces or inside one
+            for at in [SCAN_PIECE, 2 * SCAN_PIECE, SCAN_PIECE + 7, n - 1] {
+                let mut one_off = sorted.clone();
+                one_off.swap(at - 1, at);
+                assert!(!RowScan::of(&one_off).ascending, "a descent before row {at}");
+            }
+        }
     }
 }
