@@ -1,13 +1,13 @@
 //! Voxelize timing of the real scan. Usage: vox [threads] [reps] [voxel m, 0.05]; prints median and min.
 //! `VOX_SHUFFLE=1` shuffles the points first (scan order against random order); `VOX_REPEAT=k`
-//! voxelizes k copies of the scan side by side; `VOX_SLEEP_MS=m` sleeps m ms before each timed call; `VOX_POINTS=path` reads raw f32 x, y, z triples.
+//! voxelizes k copies of the scan side by side; `VOX_SLEEP_MS=m` sleeps m ms before each timed call;
+//! `VOX_POINTS=path` reads raw little-endian f32 x, y, z triples instead of the real scan.
 use tenext_core::*;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     let threads = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(1);
     let reps = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
     let v: f64 = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(0.05);
-    // `VOX_POINTS=path`: raw little-endian f32 x, y, z triples instead of the real scan
     let (path, stride) = match std::env::var("VOX_POINTS") { Ok(p) => (p, 12), Err(_) => ("/work/shared/data/real/semantickitti/seq00_000000_mini-kitti/000000.bin".into(), 16) };
     let b = std::fs::read(path).unwrap();
     let pts: Vec<[f32; 3]> = b.chunks_exact(stride).map(|r| { let f = |i: usize| f32::from_le_bytes(r[i..i + 4].try_into().unwrap()); [f(0), f(4), f(8)] }).collect();
