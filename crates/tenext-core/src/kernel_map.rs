@@ -15,8 +15,8 @@
 //! site's neighbour below it is the previous key or absent). Larger kernels walk the `(b, x, y)`
 //! columns instead: for each output column a merge over the sorted column list finds the
 //! neighbouring input columns and moving pointers the z windows, visiting only columns that
-//! exist. Either way the work is linear
-//! in voxels and pairs rather than one hash probe per voxel and offset. Pairs are gathered per
+//! exist. Either way the work is linear in voxels and pairs rather than one hash probe per voxel
+//! and offset. Pairs are gathered per
 //! output, then placed per offset in the caller's output order, which gives the required
 //! "grouped by offset, sorted by output row" layout without a comparison sort. An even kernel
 //! whose coarse side lies on its own lattice (a stride-2 map on a downsampled set) takes one

@@ -128,10 +128,9 @@ impl RowScan {
     /// per-row range check with an early exit took 5-10 ns a row, a large share of a small
     /// kernel map).
     pub fn of(coords: &[[i32; 4]]) -> RowScan {
-        const PIECE: usize = SCAN_PIECE;
-        let pieces = crate::parallel::map_tasks(coords.len().div_ceil(PIECE), |t| {
-            let piece = &coords[t * PIECE..((t + 1) * PIECE).min(coords.len())];
-            let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * PIECE - 1] <= piece[0]);
+        let pieces = crate::parallel::map_tasks(coords.len().div_ceil(SCAN_PIECE), |t| {
+            let piece = &coords[t * SCAN_PIECE..((t + 1) * SCAN_PIECE).min(coords.len())];
+            let ascending = piece.windows(2).fold(true, |ok, w| ok & (w[0] <= w[1])) && (t == 0 || coords[t * SCAN_PIECE - 1] <= piece[0]);
             piece.iter().fold(RowScan { lo: [i32::MAX; 4], hi: [i32::MIN; 4], ascending }, |s, c| s.join(&RowScan { lo: *c, hi: *c, ascending: true }))
         });
         pieces.iter().fold(RowScan { lo: [i32::MAX; 4], hi: [i32::MIN; 4], ascending: true }, |s, p| s.join(p))

@@ -196,11 +196,11 @@ pub(crate) fn new_hist() -> Hist {
     vec![0; BUCKETS].into_boxed_slice().try_into().expect("BUCKETS entries")
 }
 
-/// Bytes from which [`word_buffer`] zeroes its buffer on the pool's threads: voxelize's two
-/// buffers at 0.05 m (110-125k points, 0.9-1 MB each) and its unique pass's keys and counts
-/// zeroed by the threads that fill them took 0.93-0.96x the time at two threads (simulated and
-/// real scans, 0.05 and 0.2 m, back to back and after 20 ms pauses, alternating in one process;
-/// level at one thread).
+/// Bytes from which [`word_buffer`] zeroes its buffer on the pool's threads. With voxelize's two
+/// buffers at 0.05 m (110-125k points, 0.9-1 MB each) zeroed so, and the unique pass's keys and
+/// counts zeroed by the tasks that fill them ([`unique_sorted_into`]), voxelize took 0.93-0.96x
+/// the time at two threads (simulated and real scans, 0.05 and 0.2 m, back to back and after
+/// 20 ms pauses, alternating in one process; level at one thread).
 const PARALLEL_ZERO_BYTES: usize = 1 << 18;
 
 /// A zeroed buffer of `n` words.
@@ -437,16 +437,15 @@ fn sorted_of_words((words, plan, layout, ranges, hist): Words) -> Sorted {
     debug_assert!(n <= u32::MAX as usize, "the permutation is u32");
     let (sorted, _) = sort_words(words, word_buffer(n), &plan, &ranges, Some(hist));
     let chunk = parallel::chunk_len(n, MIN_TASK);
-    let fill = |t: usize, k: &mut [u64], p: &mut [u32]| {
+    // each task zeroes its pieces of keys and permutation just before filling them (a 3^3 map of
+    // 25-32k shuffled rows: 0.97-0.99x the time at two threads, paired in one process)
+    let (keys, perm) = parallel::zeroed_chunks2(n, chunk, n, chunk, |t, k: &mut [u64], p: &mut [u32]| {
         for ((k, p), w) in k.iter_mut().zip(p.iter_mut()).zip(&sorted[t * chunk..]) {
             let w = w.load(Relaxed);
             *k = layout.key(plan.dense(w));
             *p = plan.index(w) as u32;
         }
-    };
-    // each task zeroes its pieces of keys and permutation just before filling them (a 3^3 map of
-    // 25-32k shuffled rows: 0.97-0.99x the time at two threads, paired in one process)
-    let (keys, perm) = parallel::zeroed_chunks2(n, chunk, n, chunk, fill);
+    });
     Sorted { keys, perm }
 }
 
